@@ -1,0 +1,46 @@
+"""The ``clearance`` command: a thin click layer over library functions.
+
+Each command group lives in its own module here. User errors
+(``ClearanceError``) become one message on stderr and exit status 2, never a
+traceback.
+"""
+from __future__ import annotations
+
+import sys
+
+import click
+
+from .. import __version__
+from ..errors import ClearanceError
+
+EXIT_USER_ERROR = 2
+
+
+class _Group(click.Group):
+    """Turns library errors into a clean message and exit status 2."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except ClearanceError as exc:
+            click.echo(f"error: {exc}", err=True)
+            ctx.exit(EXIT_USER_ERROR)
+
+
+@click.group(cls=_Group)
+@click.version_option(__version__, prog_name="clearance")
+def main():
+    """clearance-engine: power line corridor clearance, judged against rule tables."""
+
+
+def _register() -> None:
+    from . import audit, corridor, demo, plugins, rules  # noqa: F401  (each adds its group)
+
+    for module in (rules, corridor, audit, plugins, demo):
+        main.add_command(module.command)
+
+
+_register()
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

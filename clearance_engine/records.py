@@ -1,0 +1,92 @@
+"""Data contracts shared by the judge, the tracker, the store and the exports.
+
+Arrays are per conductor point of one frame set, all of length N. "world" is
+the corridor's local projected CRS (x east-ish, y north-ish, metres) with
+ellipsoidal height as z; exports convert to WGS 84 through the corridor.
+Missing values are NaN (floats) or None (object arrays), never 0.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# Status of one clearance measurement (../shared/docs/findings-export.md).
+VIOLATION, WARNING, SAFE, UNVERIFIED = "violation", "warning", "safe", "unverified"
+STATUSES = (VIOLATION, WARNING, SAFE, UNVERIFIED)
+
+# Ground classes: index = class id in segmentation maps and groundtruth/classes.
+GROUND_CLASSES = ("other", "tree", "building", "road", "river")
+
+# Span area types for the conductor-to-ground rule (class "other").
+AREAS = ("residential", "non_residential", "hard_to_reach")
+DEFAULT_AREA = "non_residential"
+
+# Track status.
+CONFIRMED, SUSPECTED = "confirmed", "suspected"
+
+
+@dataclass(frozen=True)
+class FrameJudgement:
+    """Every judged conductor point of one frame set.
+
+    frame_ts:          int, ns, timestamp of the triggering upper-left frame.
+    points_world:      (N, 3) float64, conductor points, world frame.
+    conductor_id:      (N,) object, str or None.
+    span_id:           (N,) object, str or None (outside every span).
+    chainage_m:        (N,) float64, along the span from its first tower, NaN if none.
+    ground_alt_m:      (N,) float64, height (ellipsoidal) of the top of the object
+                       below, NaN when no surface was observed.
+    ground_class:      (N,) object, str or None.
+    clearance_m:       (N,) float64, conductor height minus ground_alt_m, NaN if none.
+    threshold_m:       (N,) float64, rule distance for that class, NaN if no rule.
+    margin_m:          (N,) float64, the rule's warning margin, NaN if no rule.
+    observed_depth_m:  (N,) float64, depth below the conductor observed without a gap.
+    status:            (N,) str, one of STATUSES.
+    rules_id:          str, names the rule table (standard, profile, voltage, hash).
+    """
+
+    frame_ts: int
+    points_world: np.ndarray
+    conductor_id: np.ndarray
+    span_id: np.ndarray
+    chainage_m: np.ndarray
+    ground_alt_m: np.ndarray
+    ground_class: np.ndarray
+    clearance_m: np.ndarray
+    threshold_m: np.ndarray
+    margin_m: np.ndarray
+    observed_depth_m: np.ndarray
+    status: np.ndarray
+    rules_id: str
+
+    def __len__(self) -> int:
+        return len(self.points_world)
+
+    def counts(self) -> dict[str, int]:
+        """Number of measurements per status (every status present as a key)."""
+        return {s: int(np.count_nonzero(self.status == s)) for s in STATUSES}
+
+
+@dataclass
+class Track:
+    """One obstacle under the line breaking a rule, followed across frames.
+
+    Tracks never cross spans. ``min_clearance_m`` is NaN for an obstacle seen
+    only in part (its top was not observed).
+    """
+
+    id: str
+    span_id: str | None
+    ground_class: str
+    threshold_m: float
+    min_clearance_m: float
+    chainage_m: float             # where the minimum was measured
+    point_world: np.ndarray       # (3,) conductor point of the minimum, world frame
+    chainage_lo_m: float          # extent along the span, for association
+    chainage_hi_m: float
+    first_ts: int
+    last_ts: int
+    frames: int
+    status: str = SUSPECTED
+    frame_ts_seen: list[int] = field(default_factory=list)

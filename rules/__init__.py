@@ -1,0 +1,1 @@
+"""Shipped clearance tables (YAML), loaded as package data."""
