@@ -1,0 +1,773 @@
+"""Findings store: one SQLite file (WAL, foreign keys on) per flight or corridor.
+
+What was measured is kept apart from how it was judged:
+
+    runs            one row per run (flight), with its RunManifest as JSON
+    frames          one row per frame set of a run, unique by frame_ts; a
+                    degraded frame (could not be judged) keeps its reason
+    measurements    per conductor point: world xyz and lon/lat/h, conductor,
+                    span, chainage, ground, clearance, observed depth
+    judgement_sets  one rule table applied to the measurements; the live
+                    judging of the runs writes set 1, a re-judge adds a set
+    judgements      threshold, margin, status per (set, measurement)
+    tracks          violation tracks per judgement set (records.Track + status)
+    reviews         accepted / rejected per target (kind, id); the latest wins
+
+Every frame is written in ONE transaction (frame row, its measurements and
+judgements, the tracks it touched), so a crash leaves whole frames only.
+Writing a frame_ts again replaces that frame: replays after a crash are safe.
+
+Floats read back as NaN where missing (SQLite stores NULL; it has no NaN).
+"""
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import json
+import math
+import sqlite3
+import uuid
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .arrays import check_shape
+from .errors import StoreError
+from .geo import LocalFrame
+from .records import CONFIRMED, STATUSES, SUSPECTED, FrameJudgement, Track
+
+REVIEWS = ("accepted", "rejected")
+# Review targets use the export's feature kinds.
+REVIEW_KINDS = ("measurement", "violation")
+TRACK_STATUSES = (CONFIRMED, SUSPECTED)
+LIVE_JUDGEMENT_SET = 1
+
+
+# --------------------------------------------------------------------------
+# run manifest
+# --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class RunManifest:
+    """What a run was made of, so its findings can be traced and reproduced.
+
+    rules_id:          RuleSet.id (standard, profile, voltage, hash).
+    rules_sha256:      full hash of the rule file.
+    rules_standard, rules_profile, voltage_kv: the table's description.
+    plugins:           (name, version) of every loaded plugin.
+    corridor_line_id, corridor_path, corridor_sha256: the corridor model.
+    rig_path, rig_sha256: the rig calibration file, None when there is none.
+    local_crs:         the world frame's projected CRS (e.g. "EPSG:4547").
+    software_version:  clearance-engine version.
+    started_at:        ISO 8601 UTC time the run started.
+    extra:             free JSON-serialisable details.
+    """
+
+    rules_id: str
+    rules_sha256: str
+    rules_standard: str
+    rules_profile: str | None
+    voltage_kv: float
+    plugins: tuple[tuple[str, str], ...]
+    corridor_line_id: str
+    corridor_path: str
+    corridor_sha256: str
+    local_crs: str
+    software_version: str
+    rig_path: str | None = None
+    rig_sha256: str | None = None
+    started_at: str = field(default_factory=lambda: _utc_now())
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        # Lists (e.g. from JSON) become tuples so the manifest stays immutable.
+        object.__setattr__(self, "plugins", tuple((str(n), str(v)) for n, v in self.plugins))
+        object.__setattr__(self, "voltage_kv", float(self.voltage_kv))
+
+    @classmethod
+    def for_ruleset(cls, ruleset, **kwargs) -> "RunManifest":
+        """A manifest whose rule fields come from a ``rules.RuleSet``."""
+        return cls(rules_id=ruleset.id, rules_sha256=ruleset.file_sha256,
+                   rules_standard=ruleset.standard, rules_profile=ruleset.profile,
+                   voltage_kv=ruleset.voltage_kv, **kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-compatible dict (e.g. for ``clearance_on_run_start``)."""
+        return json.loads(self.to_json())
+
+    def to_json(self) -> str:
+        try:
+            return json.dumps(dataclasses.asdict(self), sort_keys=True, allow_nan=False)
+        except (TypeError, ValueError) as exc:
+            raise StoreError(f"run manifest is not JSON-serialisable: {exc}") from None
+
+    @classmethod
+    def from_json(cls, text: str) -> "RunManifest":
+        data = json.loads(text)
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in names})
+
+
+def _utc_now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
+
+
+# --------------------------------------------------------------------------
+# schema: migration i brings user_version from i to i + 1
+# --------------------------------------------------------------------------
+
+_V1 = """
+CREATE TABLE runs (
+    id INTEGER PRIMARY KEY,
+    run_key TEXT NOT NULL UNIQUE,
+    rules_id TEXT NOT NULL,
+    local_crs TEXT NOT NULL,
+    started_at TEXT NOT NULL,
+    live_judgement_set INTEGER NOT NULL REFERENCES judgement_sets(id),
+    manifest_json TEXT NOT NULL
+);
+CREATE TABLE judgement_sets (
+    id INTEGER PRIMARY KEY,
+    rules_id TEXT NOT NULL,
+    source TEXT NOT NULL,
+    created_at TEXT NOT NULL,
+    note TEXT
+);
+CREATE TABLE frames (
+    id INTEGER PRIMARY KEY,
+    run_id INTEGER NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+    frame_ts INTEGER NOT NULL,
+    n_points INTEGER NOT NULL,
+    degraded_reason TEXT,
+    written_at TEXT NOT NULL,
+    UNIQUE (run_id, frame_ts)
+);
+CREATE TABLE measurements (
+    id INTEGER PRIMARY KEY,
+    frame_id INTEGER NOT NULL REFERENCES frames(id) ON DELETE CASCADE,
+    idx INTEGER NOT NULL,
+    x REAL, y REAL, z REAL,
+    lon REAL, lat REAL, h REAL,
+    conductor_id TEXT,
+    span_id TEXT,
+    chainage_m REAL,
+    ground_alt_m REAL,
+    ground_class TEXT,
+    clearance_m REAL,
+    observed_depth_m REAL,
+    UNIQUE (frame_id, idx)
+);
+CREATE TABLE judgements (
+    judgement_set INTEGER NOT NULL REFERENCES judgement_sets(id) ON DELETE CASCADE,
+    measurement_id INTEGER NOT NULL REFERENCES measurements(id) ON DELETE CASCADE,
+    threshold_m REAL,
+    margin_m REAL,
+    status TEXT NOT NULL,
+    PRIMARY KEY (judgement_set, measurement_id)
+);
+CREATE TABLE tracks (
+    judgement_set INTEGER NOT NULL REFERENCES judgement_sets(id) ON DELETE CASCADE,
+    run_id INTEGER NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+    track_id TEXT NOT NULL,
+    span_id TEXT,
+    ground_class TEXT NOT NULL,
+    threshold_m REAL,
+    min_clearance_m REAL,
+    chainage_m REAL,
+    x REAL, y REAL, z REAL,
+    lon REAL, lat REAL, h REAL,
+    chainage_lo_m REAL,
+    chainage_hi_m REAL,
+    first_ts INTEGER NOT NULL,
+    last_ts INTEGER NOT NULL,
+    frames INTEGER NOT NULL,
+    status TEXT NOT NULL,
+    frame_ts_seen TEXT NOT NULL,
+    PRIMARY KEY (judgement_set, run_id, track_id)
+);
+CREATE INDEX judgements_by_measurement ON judgements(measurement_id);
+"""
+
+# v2: reviews, the design-condition clearance column, lookup indexes.
+_V2 = """
+CREATE TABLE reviews (
+    id INTEGER PRIMARY KEY,
+    target_kind TEXT NOT NULL,
+    target_id TEXT NOT NULL,
+    review TEXT NOT NULL,
+    note TEXT,
+    reviewed_at TEXT NOT NULL
+);
+CREATE INDEX reviews_by_target ON reviews(target_kind, target_id);
+ALTER TABLE judgements ADD COLUMN design_clearance_m REAL;
+CREATE INDEX judgements_by_status ON judgements(judgement_set, status);
+CREATE INDEX measurements_by_span ON measurements(span_id, chainage_m);
+"""
+
+MIGRATIONS: tuple[str, ...] = (_V1, _V2)
+SCHEMA_VERSION = len(MIGRATIONS)
+
+
+def migrate(conn: sqlite3.Connection, target: int = SCHEMA_VERSION) -> int:
+    """Apply the migrations from the file's user_version up to ``target``.
+
+    Each migration runs in its own transaction together with its
+    user_version bump, so an interrupted migration leaves the old version.
+    Returns the version reached.
+    """
+    version = conn.execute("PRAGMA user_version").fetchone()[0]
+    for number in range(version, target):
+        script = f"BEGIN IMMEDIATE;\n{MIGRATIONS[number]}\nPRAGMA user_version = {number + 1};\nCOMMIT;"
+        try:
+            conn.executescript(script)
+        except sqlite3.Error:
+            if conn.in_transaction:
+                conn.rollback()
+            raise
+    return max(version, target)
+
+
+# --------------------------------------------------------------------------
+# the store
+# --------------------------------------------------------------------------
+
+_MEASUREMENT_COLS = """
+    m.id AS measurement_id, f.run_id AS run_id, f.frame_ts AS frame_ts, m.idx AS idx,
+    m.x, m.y, m.z, m.lon, m.lat, m.h, m.conductor_id, m.span_id, m.chainage_m,
+    m.ground_alt_m, m.ground_class, m.clearance_m, m.observed_depth_m,
+    j.judgement_set AS judgement_set, j.threshold_m, j.margin_m, j.status,
+    j.design_clearance_m, s.rules_id AS rules_id
+"""
+_FLOAT_KEYS = {"x", "y", "z", "lon", "lat", "h", "chainage_m", "ground_alt_m", "clearance_m",
+               "observed_depth_m", "threshold_m", "margin_m", "design_clearance_m",
+               "min_clearance_m", "chainage_lo_m", "chainage_hi_m"}
+
+
+class FindingsStore:
+    """The findings of one or more runs in one SQLite file.
+
+    The live judgement set (1) holds one rule table for the whole store:
+    every run in a store is judged live with the same RuleSet.id.
+
+    ``create=False`` refuses a missing file (readers must not create empty
+    stores). Opening migrates an older schema; a newer schema, a file that is
+    not SQLite or a SQLite file of another application raise StoreError.
+    """
+
+    def __init__(self, path: str | Path, *, create: bool = True):
+        self.path = Path(path)
+        if not create and not self.path.is_file():
+            raise StoreError(f"findings store not found: {self.path}")
+        try:
+            # Autocommit mode: transactions are explicit (BEGIN IMMEDIATE) below.
+            self._conn = sqlite3.connect(str(self.path), isolation_level=None, timeout=10.0)
+        except sqlite3.Error as exc:
+            raise StoreError(f"{self.path}: cannot open findings store: {exc}") from None
+        self._conn.row_factory = sqlite3.Row
+        self._frames: dict[int, LocalFrame] = {}
+        try:
+            self._setup()
+        except sqlite3.DatabaseError as exc:
+            self._conn.close()
+            # OperationalError (locked, read-only, I/O) is a DatabaseError too.
+            corrupt = "not a database" in str(exc) or not isinstance(exc, sqlite3.OperationalError)
+            what = "not a findings store" if corrupt else "cannot open findings store"
+            raise StoreError(f"{self.path}: {what} ({exc})") from None
+        except StoreError:
+            self._conn.close()
+            raise
+
+    def _setup(self) -> None:
+        conn = self._conn
+        version = conn.execute("PRAGMA user_version").fetchone()[0]  # fails on non-SQLite
+        if version > SCHEMA_VERSION:
+            raise StoreError(f"{self.path}: findings store schema v{version} is newer than this "
+                             f"software supports (v{SCHEMA_VERSION}); upgrade clearance-engine")
+        if version == 0:
+            tables = conn.execute("SELECT count(*) FROM sqlite_master WHERE type = 'table'").fetchone()[0]
+            if tables:
+                raise StoreError(f"{self.path}: a SQLite file, but not a findings store")
+        mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+        if mode.lower() != "wal":
+            raise StoreError(f"{self.path}: cannot switch to WAL journal mode (got {mode})")
+        # FULL: a committed frame survives power loss too, not only a crash.
+        conn.execute("PRAGMA synchronous = FULL")
+        conn.execute("PRAGMA foreign_keys = ON")
+        migrate(conn)
+
+    # context manager -------------------------------------------------------
+
+    def close(self) -> None:
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+
+    def __enter__(self) -> "FindingsStore":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def schema_version(self) -> int:
+        return self._db.execute("PRAGMA user_version").fetchone()[0]
+
+    @property
+    def _db(self) -> sqlite3.Connection:
+        if self._conn is None:
+            raise StoreError(f"{self.path}: findings store is closed")
+        return self._conn
+
+    def _write(self):
+        return _Transaction(self._db, self.path)
+
+    # runs ------------------------------------------------------------------
+
+    def open_run(self, manifest: RunManifest, *, run_key: str | None = None) -> int:
+        """Start a run, or resume the run named ``run_key``; returns its run_id.
+
+        Without ``run_key`` every call starts a new run. A resumed run must
+        have the same rule table and local CRS (else StoreError). The live
+        judgement set (1) holds one rule table: a run with another table
+        needs another store, or a re-judge.
+        """
+        LocalFrame(manifest.local_crs)  # a bad CRS fails here, not on the first frame
+        text = manifest.to_json()
+        with self._write() as db:
+            if run_key is not None:
+                row = db.execute("SELECT id, rules_id, local_crs FROM runs WHERE run_key = ?",
+                                 (run_key,)).fetchone()
+                if row is not None:
+                    if (row["rules_id"], row["local_crs"]) != (manifest.rules_id, manifest.local_crs):
+                        raise StoreError(
+                            f"{self.path}: run '{run_key}' was opened with rules {row['rules_id']} "
+                            f"in {row['local_crs']}; cannot resume it with rules {manifest.rules_id} "
+                            f"in {manifest.local_crs}")
+                    return int(row["id"])
+            live = db.execute("SELECT id, rules_id FROM judgement_sets WHERE id = ?",
+                              (LIVE_JUDGEMENT_SET,)).fetchone()
+            if live is None:
+                db.execute("INSERT INTO judgement_sets (id, rules_id, source, created_at) "
+                           "VALUES (?, ?, 'live', ?)", (LIVE_JUDGEMENT_SET, manifest.rules_id, _utc_now()))
+            elif live["rules_id"] != manifest.rules_id:
+                raise StoreError(
+                    f"{self.path}: this store was judged live with rules {live['rules_id']}; "
+                    f"a run with rules {manifest.rules_id} needs another store file")
+            cur = db.execute(
+                "INSERT INTO runs (run_key, rules_id, local_crs, started_at, live_judgement_set, "
+                "manifest_json) VALUES (?, ?, ?, ?, ?, ?)",
+                (run_key or f"run-{uuid.uuid4().hex}", manifest.rules_id,
+                 manifest.local_crs, manifest.started_at, LIVE_JUDGEMENT_SET, text))
+            run_id = int(cur.lastrowid)
+            if run_key is None:
+                db.execute("UPDATE runs SET run_key = ? WHERE id = ?", (f"run-{run_id}", run_id))
+            return run_id
+
+    def runs(self) -> list[dict]:
+        rows = self._db.execute("SELECT id, run_key, rules_id, local_crs, started_at FROM runs "
+                                "ORDER BY id").fetchall()
+        return [dict(r) for r in rows]
+
+    def manifest(self, run_id: int) -> RunManifest:
+        row = self._db.execute("SELECT manifest_json FROM runs WHERE id = ?", (run_id,)).fetchone()
+        if row is None:
+            raise StoreError(f"{self.path}: no run {run_id}")
+        return RunManifest.from_json(row["manifest_json"])
+
+    def _run(self, db, run_id: int) -> sqlite3.Row:
+        row = db.execute("SELECT id, rules_id, local_crs, live_judgement_set FROM runs WHERE id = ?",
+                         (run_id,)).fetchone()
+        if row is None:
+            raise StoreError(f"{self.path}: no run {run_id}")
+        return row
+
+    def _local_frame(self, run: sqlite3.Row) -> LocalFrame:
+        frame = self._frames.get(run["id"])
+        if frame is None:
+            frame = self._frames[run["id"]] = LocalFrame(run["local_crs"])
+        return frame
+
+    # frames ----------------------------------------------------------------
+
+    def write_frame(self, run_id: int, judgement: FrameJudgement | None,
+                    tracks: Sequence[Track] = (), *, degraded_reason: str | None = None,
+                    frame_ts: int | None = None) -> int:
+        """Write one frame in one transaction; returns the frame row id.
+
+        judgement: the judged frame, or None for a degraded frame (then
+        ``degraded_reason`` and ``frame_ts`` are required). Its arrays are
+        checked against ``len(judgement.points_world)`` ((N, 3) float64,
+        world frame). tracks: the tracks this frame touched (upserted into
+        the run's live judgement set). Writing a frame_ts already stored for
+        the run replaces that frame.
+        """
+        if judgement is None:
+            if not degraded_reason:
+                raise StoreError("write_frame: a frame without judgement needs a degraded_reason")
+            if frame_ts is None:
+                raise StoreError("write_frame: a degraded frame without judgement needs frame_ts")
+            ts, cols = int(frame_ts), None
+        else:
+            ts = int(judgement.frame_ts)
+            if frame_ts is not None and int(frame_ts) != ts:
+                raise StoreError(f"write_frame: frame_ts {frame_ts} != judgement.frame_ts {ts}")
+            cols = _judgement_columns(judgement)
+        with self._write() as db:
+            run = self._run(db, run_id)
+            jset = int(run["live_judgement_set"])
+            if judgement is not None and judgement.rules_id != run["rules_id"]:
+                raise StoreError(f"{self.path}: frame {ts} was judged with rules {judgement.rules_id}, "
+                                 f"run {run_id} uses {run['rules_id']}")
+            frame = self._local_frame(run)
+            # Replace, not duplicate: cascades to measurements and judgements.
+            db.execute("DELETE FROM frames WHERE run_id = ? AND frame_ts = ?", (run_id, ts))
+            n = 0 if cols is None else len(cols["points_world"])
+            cur = db.execute("INSERT INTO frames (run_id, frame_ts, n_points, degraded_reason, "
+                             "written_at) VALUES (?, ?, ?, ?, ?)",
+                             (run_id, ts, n, degraded_reason, _utc_now()))
+            frame_id = int(cur.lastrowid)
+            if n:
+                self._insert_measurements(db, frame_id, jset, cols, frame)
+            if tracks:
+                self._upsert_tracks(db, jset, run_id, tracks, frame)
+            return frame_id
+
+    def _insert_measurements(self, db, frame_id: int, jset: int, cols: dict, frame: LocalFrame):
+        pts = cols["points_world"]
+        geo = frame.to_wgs84(pts)
+        rows = []
+        for i in range(len(pts)):
+            rows.append((frame_id, i, *_reals(pts[i]), *_reals(geo[i]),
+                         cols["conductor_id"][i], cols["span_id"][i], _real(cols["chainage_m"][i]),
+                         _real(cols["ground_alt_m"][i]), cols["ground_class"][i],
+                         _real(cols["clearance_m"][i]), _real(cols["observed_depth_m"][i])))
+        db.executemany(
+            "INSERT INTO measurements (frame_id, idx, x, y, z, lon, lat, h, conductor_id, span_id, "
+            "chainage_m, ground_alt_m, ground_class, clearance_m, observed_depth_m) "
+            "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
+        ids = [r[0] for r in db.execute("SELECT id FROM measurements WHERE frame_id = ? ORDER BY idx",
+                                        (frame_id,))]
+        db.executemany(
+            "INSERT INTO judgements (judgement_set, measurement_id, threshold_m, margin_m, status) "
+            "VALUES (?, ?, ?, ?, ?)",
+            [(jset, mid, _real(cols["threshold_m"][i]), _real(cols["margin_m"][i]), cols["status"][i])
+             for i, mid in enumerate(ids)])
+
+    def _upsert_tracks(self, db, jset: int, run_id: int, tracks: Iterable[Track], frame: LocalFrame):
+        rows = []
+        for t in tracks:
+            if t.status not in TRACK_STATUSES:
+                raise StoreError(f"track {t.id}: status '{t.status}' is not one of {TRACK_STATUSES}")
+            p = check_shape(t.point_world, [3], f"track {t.id} point_world")
+            g = frame.to_wgs84(p[None, :])[0]
+            rows.append((jset, run_id, str(t.id), _str(t.span_id), str(t.ground_class),
+                         _real(t.threshold_m), _real(t.min_clearance_m), _real(t.chainage_m),
+                         *_reals(p), *_reals(g), _real(t.chainage_lo_m), _real(t.chainage_hi_m),
+                         int(t.first_ts), int(t.last_ts), int(t.frames), t.status,
+                         json.dumps([int(x) for x in t.frame_ts_seen])))
+        db.executemany(
+            "INSERT INTO tracks (judgement_set, run_id, track_id, span_id, ground_class, threshold_m, "
+            "min_clearance_m, chainage_m, x, y, z, lon, lat, h, chainage_lo_m, chainage_hi_m, "
+            "first_ts, last_ts, frames, status, frame_ts_seen) "
+            "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) "
+            "ON CONFLICT (judgement_set, run_id, track_id) DO UPDATE SET "
+            "span_id = excluded.span_id, ground_class = excluded.ground_class, "
+            "threshold_m = excluded.threshold_m, min_clearance_m = excluded.min_clearance_m, "
+            "chainage_m = excluded.chainage_m, x = excluded.x, y = excluded.y, z = excluded.z, "
+            "lon = excluded.lon, lat = excluded.lat, h = excluded.h, "
+            "chainage_lo_m = excluded.chainage_lo_m, chainage_hi_m = excluded.chainage_hi_m, "
+            "first_ts = excluded.first_ts, last_ts = excluded.last_ts, frames = excluded.frames, "
+            "status = excluded.status, frame_ts_seen = excluded.frame_ts_seen", rows)
+
+    def frames(self, run_id: int) -> list[dict]:
+        """Frames of a run by frame_ts: frame_ts, n_points, degraded_reason, written_at."""
+        rows = self._db.execute("SELECT frame_ts, n_points, degraded_reason, written_at FROM frames "
+                                "WHERE run_id = ? ORDER BY frame_ts", (run_id,)).fetchall()
+        return [dict(r) for r in rows]
+
+    # judgement sets ----------------------------------------------------------
+
+    def judgement_sets(self) -> list[dict]:
+        """Every judgement set: id, rules_id, source ('live' | 'rejudge'), created_at, note,
+        measurements (count)."""
+        rows = self._db.execute(
+            "SELECT s.id, s.rules_id, s.source, s.created_at, s.note, "
+            "(SELECT count(*) FROM judgements j WHERE j.judgement_set = s.id) AS measurements "
+            "FROM judgement_sets s ORDER BY s.id").fetchall()
+        return [dict(r) for r in rows]
+
+    def latest_judgement_set(self) -> int | None:
+        """Id of the newest judgement set, None for a store with no run yet."""
+        return self._db.execute("SELECT max(id) FROM judgement_sets").fetchone()[0]
+
+    def judgement_set_rules(self, judgement_set: int) -> str:
+        row = self._db.execute("SELECT rules_id FROM judgement_sets WHERE id = ?",
+                               (judgement_set,)).fetchone()
+        if row is None:
+            raise StoreError(f"{self.path}: no judgement set {judgement_set}")
+        return row["rules_id"]
+
+    def _resolve_set(self, judgement_set: int | None) -> int | None:
+        if judgement_set is None:
+            return self.latest_judgement_set()
+        self.judgement_set_rules(judgement_set)  # raises for an unknown id
+        return int(judgement_set)
+
+    def new_judgement_set(self, rules_id: str, *, note: str | None = None) -> int:
+        """Add an (empty) judgement set for a re-judge; returns its id."""
+        with self._write() as db:
+            cur = db.execute("INSERT INTO judgement_sets (rules_id, source, created_at, note) "
+                             "VALUES (?, 'rejudge', ?, ?)", (rules_id, _utc_now(), note))
+            return int(cur.lastrowid)
+
+    def write_judgements(self, judgement_set: int, measurement_ids, threshold_m, margin_m,
+                         status, design_clearance_m=None) -> None:
+        """Judge stored measurements in a (re-judge) set, in one transaction.
+
+        measurement_ids: (M,) int; threshold_m, margin_m, design_clearance_m:
+        (M,) float64 m, NaN where none; status: (M,) str of STATUSES.
+        """
+        ids = check_shape(measurement_ids, ["M"], "measurement_ids", dtype=np.int64)
+        thr = check_shape(threshold_m, [len(ids)], "threshold_m")
+        mar = check_shape(margin_m, [len(ids)], "margin_m")
+        des = (np.full(len(ids), np.nan) if design_clearance_m is None
+               else check_shape(design_clearance_m, [len(ids)], "design_clearance_m"))
+        st = check_shape(status, [len(ids)], "status", dtype=None)
+        _check_statuses(st)
+        self.judgement_set_rules(judgement_set)
+        with self._write() as db:
+            db.executemany(
+                "INSERT OR REPLACE INTO judgements (judgement_set, measurement_id, threshold_m, "
+                "margin_m, status, design_clearance_m) VALUES (?, ?, ?, ?, ?, ?)",
+                [(judgement_set, int(ids[i]), _real(thr[i]), _real(mar[i]), str(st[i]), _real(des[i]))
+                 for i in range(len(ids))])
+
+    def write_tracks(self, judgement_set: int, run_id: int, tracks: Sequence[Track]) -> None:
+        """Upsert tracks into a judgement set (for a re-judge)."""
+        self.judgement_set_rules(judgement_set)
+        with self._write() as db:
+            self._upsert_tracks(db, judgement_set, run_id, tracks, self._local_frame(self._run(db, run_id)))
+
+    # reads -----------------------------------------------------------------
+
+    def measurements(self, judgement_set: int | None = None, status=None, span=None,
+                     ground_class=None) -> list[dict]:
+        """Measurements with their judgement in one set (default: the latest).
+
+        status, span, ground_class: a value or a sequence of values to keep.
+        Each dict: measurement_id, run_id, frame_ts, idx, x, y, z (world, m),
+        lon, lat (deg), h (ellipsoidal, m), conductor_id, span_id, chainage_m,
+        ground_alt_m, ground_class, clearance_m, observed_depth_m,
+        judgement_set, threshold_m, margin_m, status, design_clearance_m,
+        rules_id, review, review_note. Missing floats are NaN.
+        """
+        jset = self._resolve_set(judgement_set)
+        if jset is None:
+            return []
+        where, args = ["j.judgement_set = ?"], [jset]
+        for col, value in (("j.status", status), ("m.span_id", span), ("m.ground_class", ground_class)):
+            _filter(where, args, col, value)
+        rows = self._db.execute(
+            f"SELECT {_MEASUREMENT_COLS} FROM measurements m "
+            "JOIN frames f ON f.id = m.frame_id "
+            "JOIN judgements j ON j.measurement_id = m.id "
+            "JOIN judgement_sets s ON s.id = j.judgement_set "
+            f"WHERE {' AND '.join(where)} ORDER BY f.run_id, f.frame_ts, m.idx", args).fetchall()
+        reviews = self._reviews("measurement")
+        return [_with_review(_floats(dict(r)), reviews.get(str(r["measurement_id"]))) for r in rows]
+
+    def tracks(self, judgement_set: int | None = None, status=None) -> list[dict]:
+        """Tracks of one judgement set (default: the latest), by run and first_ts.
+
+        Each dict has the records.Track fields (id, span_id, ground_class,
+        threshold_m, min_clearance_m, chainage_m, point_world (3,) float64
+        world m, chainage_lo_m, chainage_hi_m, first_ts, last_ts, frames,
+        status, frame_ts_seen) plus run_id, lon, lat, h, judgement_set,
+        rules_id, review, review_note. Missing floats are NaN.
+        """
+        jset = self._resolve_set(judgement_set)
+        if jset is None:
+            return []
+        where, args = ["t.judgement_set = ?"], [jset]
+        _filter(where, args, "t.status", status)
+        rows = self._db.execute(
+            "SELECT t.*, s.rules_id AS rules_id FROM tracks t "
+            "JOIN judgement_sets s ON s.id = t.judgement_set "
+            f"WHERE {' AND '.join(where)} ORDER BY t.run_id, t.first_ts, t.track_id", args).fetchall()
+        reviews = self._reviews("violation")
+        out = []
+        for r in rows:
+            d = _floats(dict(r))
+            d["id"] = d.pop("track_id")
+            d["point_world"] = np.array([d.pop("x"), d.pop("y"), d.pop("z")], dtype=np.float64)
+            d["frame_ts_seen"] = json.loads(d["frame_ts_seen"])
+            out.append(_with_review(d, reviews.get(d["id"])))
+        return out
+
+    def load_tracks(self, run_id: int, judgement_set: int | None = None) -> list[Track]:
+        """A run's tracks as records.Track (to resume a tracker after a restart)."""
+        names = {f.name for f in dataclasses.fields(Track)}
+        return [Track(**{k: v for k, v in d.items() if k in names})
+                for d in self.tracks(judgement_set) if d["run_id"] == run_id]
+
+    # reviews ---------------------------------------------------------------
+
+    def set_review(self, kind: str, target_id, review: str, note: str | None = None) -> None:
+        """Record a review of a measurement (id = measurement_id) or a
+        violation track (id = track id). The latest review of a target wins.
+
+        A track review follows the track id into every judgement set (and
+        every run using that id). A measurement id is its row id: a frame
+        rewritten with write_frame gets new ids, so review after the flight.
+        """
+        if kind not in REVIEW_KINDS:
+            raise StoreError(f"review kind '{kind}' is not one of {REVIEW_KINDS}")
+        if review not in REVIEWS:
+            raise StoreError(f"review '{review}' is not one of {REVIEWS}")
+        if kind == "measurement":
+            try:
+                key, sql = int(target_id), "SELECT 1 FROM measurements WHERE id = ?"
+            except (TypeError, ValueError):
+                raise StoreError(f"measurement id must be an integer, got '{target_id}'") from None
+        else:
+            key, sql = str(target_id), "SELECT 1 FROM tracks WHERE track_id = ? LIMIT 1"
+        if self._db.execute(sql, (key,)).fetchone() is None:
+            raise StoreError(f"{self.path}: no {kind} '{target_id}' to review")
+        with self._write() as db:
+            db.execute("INSERT INTO reviews (target_kind, target_id, review, note, reviewed_at) "
+                       "VALUES (?, ?, ?, ?, ?)", (kind, str(key), review, note, _utc_now()))
+
+    def _reviews(self, kind: str) -> dict[str, tuple[str, str | None]]:
+        rows = self._db.execute("SELECT target_id, review, note FROM reviews WHERE target_kind = ? "
+                                "ORDER BY id", (kind,)).fetchall()
+        return {r["target_id"]: (r["review"], r["note"]) for r in rows}  # later rows win
+
+    def status_counts(self, judgement_set: int | None = None) -> tuple[dict, dict]:
+        """(measurements per status, tracks per status) of a set (default latest);
+        every status is a key."""
+        jset = self._resolve_set(judgement_set)
+        per_status = dict.fromkeys(STATUSES, 0)
+        per_track = dict.fromkeys(TRACK_STATUSES, 0)
+        if jset is not None:
+            for r in self._db.execute("SELECT status, count(*) AS n FROM judgements "
+                                      "WHERE judgement_set = ? GROUP BY status", (jset,)):
+                per_status[r["status"]] = r["n"]
+            for r in self._db.execute("SELECT status, count(*) AS n FROM tracks "
+                                      "WHERE judgement_set = ? GROUP BY status", (jset,)):
+                per_track[r["status"]] = r["n"]
+        return per_status, per_track
+
+    # summary -----------------------------------------------------------------
+
+    def summary(self) -> dict:
+        """Counts for the store: schema_version, runs, frames, degraded_frames,
+        judgement_set (latest), rules_id, measurements per status, tracks per status."""
+        db = self._db
+        jset = self.latest_judgement_set()
+        per_status, per_track = self.status_counts(jset)
+        return {
+            "path": str(self.path),
+            "schema_version": self.schema_version,
+            "runs": db.execute("SELECT count(*) FROM runs").fetchone()[0],
+            "frames": db.execute("SELECT count(*) FROM frames").fetchone()[0],
+            "degraded_frames": db.execute(
+                "SELECT count(*) FROM frames WHERE degraded_reason IS NOT NULL").fetchone()[0],
+            "judgement_set": jset,
+            "rules_id": None if jset is None else self.judgement_set_rules(jset),
+            "measurements": per_status,
+            "tracks": per_track,
+        }
+
+
+class _Transaction:
+    """BEGIN IMMEDIATE ... COMMIT, rolled back on any error; sqlite errors
+    become StoreError naming the file."""
+
+    def __init__(self, conn: sqlite3.Connection, path: Path):
+        self.conn, self.path = conn, path
+
+    def __enter__(self) -> sqlite3.Connection:
+        try:
+            self.conn.execute("BEGIN IMMEDIATE")
+        except sqlite3.Error as exc:
+            raise StoreError(f"{self.path}: cannot write: {exc}") from None
+        return self.conn
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None:
+            try:
+                self.conn.execute("COMMIT")
+                return False
+            except sqlite3.Error as err:
+                exc_type, exc = type(err), err
+        if self.conn.in_transaction:
+            self.conn.execute("ROLLBACK")
+        if isinstance(exc, sqlite3.Error):
+            raise StoreError(f"{self.path}: write failed: {exc}") from None
+        return False
+
+
+# --------------------------------------------------------------------------
+# helpers
+# --------------------------------------------------------------------------
+
+def _judgement_columns(j: FrameJudgement) -> dict:
+    """The judgement's arrays, shape-checked against its N points."""
+    pts = check_shape(j.points_world, ["N", 3], "points_world")
+    n = len(pts)
+    cols = {"points_world": pts}
+    for name in ("chainage_m", "ground_alt_m", "clearance_m", "threshold_m", "margin_m",
+                 "observed_depth_m"):
+        cols[name] = check_shape(getattr(j, name), [n], name)
+    for name in ("conductor_id", "span_id", "ground_class", "status"):
+        cols[name] = [_str(v) for v in check_shape(getattr(j, name), [n], name, dtype=None)]
+    _check_statuses(cols["status"])
+    return cols
+
+
+def _check_statuses(statuses) -> None:
+    bad = sorted({str(s) for s in statuses} - set(STATUSES))
+    if bad:
+        raise StoreError(f"status {bad} not one of {STATUSES}")
+
+
+def _str(value) -> str | None:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return None
+    return str(value)
+
+
+def _real(value) -> float | None:
+    v = float(value)
+    return None if math.isnan(v) else v
+
+
+def _reals(values) -> list[float | None]:
+    return [_real(v) for v in values]
+
+
+def _floats(row: dict) -> dict:
+    for key in _FLOAT_KEYS & row.keys():
+        if row[key] is None:
+            row[key] = math.nan
+    return row
+
+
+def _with_review(row: dict, review) -> dict:
+    row["review"], row["review_note"] = review if review else (None, None)
+    return row
+
+
+def _filter(where: list, args: list, column: str, value) -> None:
+    if value is None:
+        return
+    values = [value] if isinstance(value, str) else list(value)
+    where.append(f"{column} IN ({', '.join('?' * len(values))})")
+    args.extend(values)
+
+
+__all__ = ["FindingsStore", "RunManifest", "MIGRATIONS", "SCHEMA_VERSION", "migrate",
+           "REVIEWS", "REVIEW_KINDS", "LIVE_JUDGEMENT_SET"]
