@@ -1,0 +1,104 @@
+"""Benchmark of judge_frame: 20k conductor points against 1M ground points.
+
+Synthetic frame: a 100 m x 40 m ground footprint (250 points/m^2, like one
+lower-pair depth map) with rolling terrain, a road and a river strip, tree
+crowns and flat-roofed buildings, 0.05 m stereo noise and 0.1 % spikes;
+two circuits of three sagging conductors along it.
+
+    .venv/bin/python benchmarks/bench_judge.py [--runs 7] [--conductor 20000] [--ground 1000000]
+
+Prints the median wall time of judge_frame (target: < 0.3 s on the 2-core
+dev machine), its CPU time and the status counts.
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from clearance_engine.judge import JudgeParams, judge_frame
+from clearance_engine.rules import ClassRule, RuleSet
+
+
+def ruleset_220kv() -> RuleSet:
+    def rule(cls, d):
+        return ClassRule(cls, "vertical", d, 0.5)
+    return RuleSet(
+        standard="bench", title="bench 220 kV", source="synthetic", voltage_kv=220.0,
+        profile=None, file_path="<bench>", file_sha256="0" * 64,
+        rules=(rule("building", 6.0), rule("tree", 3.5), rule("road", 8.0), rule("river", 7.0)),
+        ground_by_area={"residential": rule("other", 7.5),
+                        "non_residential": rule("other", 6.5),
+                        "hard_to_reach": rule("other", 5.5)})
+
+
+def scene(n_cond: int, n_ground: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    length, width = 100.0, 40.0
+    x = rng.uniform(0, length, n_ground)
+    y = rng.uniform(-width / 2, width / 2, n_ground)
+
+    def terrain(x, y):
+        return 10.0 + 0.02 * x + 0.8 * np.sin(x / 13.0) * np.cos(y / 9.0)
+
+    z = terrain(x, y)
+    lab = np.zeros(n_ground, dtype=np.int64)
+    lab[np.abs(y - 8.0) < 3.0] = 3                     # road
+    lab[np.abs(x - 70.0) < 4.0] = 4                    # river
+    z[lab == 4] -= 1.0
+    for _ in range(40):                                 # tree crowns (domes)
+        cx, cy = rng.uniform(0, length), rng.uniform(-width / 2, width / 2)
+        rad, h = rng.uniform(1.5, 4.0), rng.uniform(5.0, 16.0)
+        d2 = ((x - cx) ** 2 + (y - cy) ** 2) / rad ** 2
+        m = d2 < 1.0
+        top = terrain(x[m], y[m]) + h * np.sqrt(1.0 - d2[m])
+        higher = top > z[m]
+        idx = np.flatnonzero(m)[higher]
+        z[idx], lab[idx] = top[higher], 1
+    for _ in range(6):                                  # buildings (flat roofs)
+        cx, cy = rng.uniform(0, length), rng.uniform(-width / 2, width / 2)
+        m = (np.abs(x - cx) < 5.0) & (np.abs(y - cy) < 4.0)
+        z[m], lab[m] = terrain(cx, cy) + rng.uniform(6.0, 12.0), 2
+    z += rng.normal(0, 0.05, n_ground)
+    spikes = rng.random(n_ground) < 1e-3
+    z[spikes] += rng.uniform(2.0, 10.0, spikes.sum())
+    ground = np.column_stack([x, y, z])
+
+    offsets = np.array([-9.0, -6.0, -3.0, 3.0, 6.0, 9.0])
+    heights = np.array([24.0, 28.0, 32.0, 24.0, 28.0, 32.0])
+    k = np.arange(n_cond) % len(offsets)
+    s = rng.uniform(0, length, n_cond)
+    sag = 8.0 * (1.0 - ((s - length / 2) / (length / 2)) ** 2)
+    cz = 10.0 + heights[k] - sag + 0.02 * s
+    cond = np.column_stack([s, offsets[k] + rng.normal(0, 0.02, n_cond), cz])
+    depth = rng.uniform(0.0, 30.0, n_cond)
+    return cond, ground, lab, depth
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--runs", type=int, default=7)
+    ap.add_argument("--conductor", type=int, default=20_000)
+    ap.add_argument("--ground", type=int, default=1_000_000)
+    args = ap.parse_args()
+    cond, ground, lab, depth = scene(args.conductor, args.ground)
+    rs = ruleset_220kv()
+    params = JudgeParams()
+    times, cpu = [], []
+    for _ in range(args.runs):
+        t0, c0 = time.perf_counter(), time.process_time()
+        j = judge_frame(1, cond, ground, lab, rs, observed_depth_m=depth, params=params)
+        times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    # CPU time too: the dev machine is shared, wall time is noisy.
+    print(f"judge_frame: {args.conductor} conductor points x {args.ground} ground points: "
+          f"median {statistics.median(times):.3f} s, min {min(times):.3f} s wall, "
+          f"median {statistics.median(cpu):.3f} s CPU over {args.runs} runs")
+    print("status counts:", j.counts())
+    print("no surface:", int(np.isnan(j.clearance_m).sum()))
+
+
+if __name__ == "__main__":
+    main()

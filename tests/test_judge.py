@@ -1,0 +1,434 @@
+"""Plumb-line judge: ground below, clearance, rule lookup, status."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from clearance_engine import records
+from clearance_engine.errors import ClearanceError, CorridorError, ShapeError
+from clearance_engine.judge import JudgeParams, decide_status, ground_below, judge_frame
+from clearance_engine.rules import ClassRule, RuleSet
+
+OTHER, TREE, BUILDING, ROAD, RIVER = range(5)
+
+
+def make_ruleset(*, drop: tuple[str, ...] = ()) -> RuleSet:
+    """220 kV table: building 6.0, tree 3.5, road 8.0, river 7.0, margins 0.5."""
+    def rule(cls, d):
+        return ClassRule(cls, "vertical", d, 0.5)
+    rules = tuple(rule(c, d) for c, d in
+                  (("building", 6.0), ("tree", 3.5), ("road", 8.0), ("river", 7.0)) if c not in drop)
+    return RuleSet(standard="test", title="test 220 kV", source="unit test", voltage_kv=220.0,
+                   profile=None, file_path="<test>", file_sha256="ab" * 32, rules=rules,
+                   ground_by_area={"residential": rule("other", 7.5),
+                                   "non_residential": rule("other", 6.5),
+                                   "hard_to_reach": rule("other", 5.5)})
+
+
+RS = make_ruleset()
+
+
+def disk_points(cx, cy, z, radius, n, rng, label):
+    """n ground points uniformly in a disk, all at height z (scalar or (n,))."""
+    a = rng.uniform(0, 2 * np.pi, n)
+    rr = radius * np.sqrt(rng.uniform(0, 1, n))
+    pts = np.column_stack([cx + rr * np.cos(a), cy + rr * np.sin(a), np.broadcast_to(z, (n,))])
+    return pts, np.full(n, label)
+
+
+def flat_ground(z=10.0, label=OTHER, half=3.0, step=0.1):
+    g = np.arange(-half, half + 1e-9, step)
+    xx, yy = np.meshgrid(g, g)
+    pts = np.column_stack([xx.ravel(), yy.ravel(), np.full(xx.size, z)])
+    return pts, np.full(len(pts), label)
+
+
+def judge_one(cz, ground, labels, depth, **kw):
+    return judge_frame(7, np.array([[0.0, 0.0, cz]]), ground, labels, kw.pop("ruleset", RS),
+                       observed_depth_m=np.array([depth], dtype=float), **kw)
+
+
+# --- ground below --------------------------------------------------------------
+
+def test_clearance_and_fields_over_flat_ground():
+    g, lab = flat_ground(10.0, ROAD)
+    cond = np.array([[0.0, 0.0, 30.0], [1.0, -1.0, 25.0]])
+    j = judge_frame(42, cond, g, lab, RS, observed_depth_m=np.array([30.0, 1.0]),
+                    conductor_id=np.array(["1A1", None], dtype=object),
+                    span_id=np.array(["T1-T2", "T1-T2"], dtype=object),
+                    chainage_m=np.array([5.0, 6.0]))
+    assert isinstance(j, records.FrameJudgement)
+    assert j.frame_ts == 42 and len(j) == 2 and j.rules_id == RS.id
+    np.testing.assert_allclose(j.ground_alt_m, [10.0, 10.0])
+    np.testing.assert_allclose(j.clearance_m, [20.0, 15.0])
+    assert list(j.ground_class) == ["road", "road"]
+    np.testing.assert_allclose(j.threshold_m, [8.0, 8.0])
+    np.testing.assert_allclose(j.margin_m, [0.5, 0.5])
+    # second point: 15 m of clearance but only 1 m of column observed
+    assert list(j.status) == ["safe", "unverified"]
+    assert list(j.conductor_id) == ["1A1", None] and list(j.span_id) == ["T1-T2", "T1-T2"]
+    np.testing.assert_allclose(j.chainage_m, [5.0, 6.0])
+    assert j.counts() == {"violation": 0, "warning": 0, "safe": 1, "unverified": 1}
+
+
+def test_top_of_tree_crown_counts_not_the_mean():
+    rng = np.random.default_rng(1)
+    g, lab = flat_ground(10.0, OTHER)
+    # crown: heights 14..18 m under the conductor; its top decides
+    crown, clab = disk_points(0.1, 0.0, rng.uniform(14.0, 18.0, 300), 0.6, 300, rng, TREE)
+    crown[np.argmax(crown[:, 2]), :2] = (0.05, 0.0)       # the top lies inside the disk
+    top = crown[np.hypot(crown[:, 0], crown[:, 1]) <= 0.5, 2].max()
+    j = judge_one(21.0, np.vstack([g, crown]), np.r_[lab, clab], 30.0)
+    assert j.ground_alt_m[0] == pytest.approx(top)
+    assert j.ground_class[0] == "tree"
+    assert j.clearance_m[0] == pytest.approx(21.0 - top)
+    assert j.status[0] == "violation" if 21.0 - top < 3.5 else j.status[0] in ("warning", "safe")
+
+
+def test_ground_points_above_the_conductor_are_ignored():
+    g, lab = flat_ground(10.0, OTHER)
+    rng = np.random.default_rng(2)
+    # a crown reaching above the conductor at 20 m: only its part below counts
+    crown, clab = disk_points(0.0, 0.0, np.linspace(12.0, 25.0, 200), 0.4, 200, rng, TREE)
+    j = judge_one(20.0, np.vstack([g, crown]), np.r_[lab, clab], 30.0)
+    below = crown[crown[:, 2] <= 20.0, 2].max()
+    assert j.ground_alt_m[0] == pytest.approx(below)
+    assert 0.0 <= j.clearance_m[0] < 0.1
+    assert j.status[0] == "violation"
+
+
+def test_isolated_spike_is_rejected_but_a_real_top_is_kept():
+    g, lab = flat_ground(10.0, OTHER)
+    spike = np.array([[0.05, 0.05, 16.0]])
+    j = judge_one(20.0, np.vstack([g, spike]), np.r_[lab, [OTHER]], 30.0)
+    assert j.ground_alt_m[0] == pytest.approx(10.0)            # one lone stereo spike
+    # three points at the top: a real object (a pole, a crown tip), kept
+    tip = np.array([[0.05, 0.05, 16.0], [0.1, 0.0, 15.8], [0.0, 0.1, 15.6]])
+    j = judge_one(20.0, np.vstack([g, tip]), np.r_[lab, [TREE] * 3], 30.0)
+    assert j.ground_alt_m[0] == pytest.approx(16.0)
+    assert j.ground_class[0] == "tree" and j.status[0] == "safe"    # 4.0 m = 3.5 + 0.5
+    # outlier rejection disabled: the spike counts
+    j = judge_one(20.0, np.vstack([g, spike]), np.r_[lab, [OTHER]], 30.0,
+                  params=JudgeParams(outlier_gap_m=np.inf))
+    assert j.ground_alt_m[0] == pytest.approx(16.0)
+
+
+def test_support_radius_is_exact():
+    p = JudgeParams(support_radius_m=0.5, min_support_points=1)
+    ring_in = np.array([[0.49, 0.0, 15.0], [0.0, -0.49, 14.0]])
+    ring_out = np.array([[0.51, 0.0, 18.0], [0.36, 0.36, 18.0]])   # 0.509 m away
+    floor = np.array([[0.0, 0.0, 10.0]])
+    g = np.vstack([ring_in, ring_out, floor])
+    j = judge_one(25.0, g, np.array([TREE, TREE, BUILDING, BUILDING, OTHER]), 30.0, params=p)
+    assert j.ground_alt_m[0] == pytest.approx(15.0)
+    assert j.ground_class[0] == "tree"
+
+
+def test_fill_from_neighbouring_cells_when_no_direct_support():
+    # a hole of radius 0.7 m under the conductor; tops around it at 11 and 13 m
+    g, lab = flat_ground(11.0, OTHER, step=0.05)
+    lab[g[:, 0] > 0] = BUILDING
+    g[g[:, 0] > 0, 2] = 13.0
+    hole = np.hypot(g[:, 0], g[:, 1]) < 0.7
+    g, lab = g[~hole], lab[~hole]
+    p = JudgeParams()
+    j = judge_one(30.0, g, lab, 30.0, params=p)
+    # mean of the neighbouring cells' tops: between the two levels, class of the highest
+    assert 11.0 < j.ground_alt_m[0] < 13.0
+    assert j.ground_alt_m[0] == pytest.approx(12.0, abs=0.3)     # symmetric hole
+    assert j.ground_class[0] == "building"
+    # no neighbourhood either: nothing below
+    far = np.hypot(g[:, 0], g[:, 1]) > 2.0
+    j = judge_one(30.0, g[far], lab[far], 30.0, params=p)
+    assert np.isnan(j.ground_alt_m[0]) and np.isnan(j.clearance_m[0])
+    assert j.ground_class[0] is None
+
+
+def test_fill_mean_matches_cell_tops():
+    # two cells with known tops near a conductor point with no direct support
+    p = JudgeParams(support_radius_m=0.5, fill_radius_m=1.25, min_fill_cells=2)
+    cs = p.cell_m
+    # the judge's grid is anchored at the conductor's own cell: place points at
+    # 1 m (outside support, inside fill), several per cell, different heights
+    g = np.array([[1.0, 0.0, 12.0], [1.0 + cs / 4, 0.0, 11.0],
+                  [-1.0, 0.0, 14.0], [-1.0, cs / 4, 13.5]])
+    lab = np.array([OTHER, OTHER, ROAD, ROAD])
+    j = judge_one(30.0, g, lab, 30.0, params=p)
+    # each cell's top counts once; the two points per side may share a cell or not
+    tops = j.ground_alt_m[0]
+    assert tops in (pytest.approx((12.0 + 14.0) / 2), pytest.approx((12.0 + 11.0 + 14.0) / 3),
+                    pytest.approx((12.0 + 14.0 + 13.5) / 3),
+                    pytest.approx((12.0 + 11.0 + 14.0 + 13.5) / 4))
+    assert j.ground_class[0] == "road"
+
+
+# --- rules and status ------------------------------------------------------------
+
+@pytest.mark.parametrize("clearance, depth, expected", [
+    (3.0, 0.0, "violation"),      # a surface seen this close is a violation whatever is unseen
+    (3.0, np.nan, "violation"),
+    (3.7, 3.7, "warning"),        # < 3.5 + 0.5, column seen down to the surface
+    (3.7, 3.4, "unverified"),     # below the threshold unseen: could hide a violation
+    (3.7, 0.0, "unverified"),
+    (4.2, 4.2, "safe"),
+    (4.2, 3.9, "unverified"),     # observed depth below threshold + margin
+    (4.2, np.nan, "unverified"),
+])
+def test_status_table_tree(clearance, depth, expected):
+    g, lab = flat_ground(10.0, TREE)
+    j = judge_one(10.0 + clearance, g, lab, depth)
+    assert j.clearance_m[0] == pytest.approx(clearance)
+    assert j.threshold_m[0] == 3.5 and j.margin_m[0] == 0.5
+    assert j.status[0] == expected
+
+
+def test_gap_above_the_surface_blocks_safe():
+    # tree seen 20 m below, column observed only 5 m down: the unseen 5..20 m
+    # band could hide a roof (6.0) or road (8.0) violation -> unverified
+    g, lab = flat_ground(10.0, TREE)
+    assert judge_one(30.0, g, lab, 5.0).status[0] == "unverified"
+    assert judge_one(30.0, g, lab, 8.5).status[0] == "safe"        # strictest rule 8.0+0.5 reached
+    assert judge_one(30.0, g, lab, 20.0).status[0] == "safe"
+    # the brief's weaker rule, on request
+    loose = JudgeParams(require_column_to_surface=False)
+    assert judge_one(30.0, g, lab, 5.0, params=loose).status[0] == "safe"
+    assert judge_one(30.0, g, lab, 3.9, params=loose).status[0] == "unverified"
+
+
+def test_no_surface_needs_the_strictest_rule_depth():
+    cond = np.array([[0.0, 0.0, 30.0]] * 3)
+    empty = np.zeros((0, 3))
+    j = judge_frame(1, cond, empty, np.zeros(0, dtype=np.int64), RS,
+                    observed_depth_m=np.array([8.49, 8.5, np.inf]))
+    assert np.isnan(j.clearance_m).all() and np.isnan(j.ground_alt_m).all()
+    assert list(j.ground_class) == [None, None, None]
+    assert np.isnan(j.threshold_m).all()
+    assert list(j.status) == ["unverified", "safe", "safe"]     # max = road 8.0 + 0.5
+    j = judge_frame(1, cond, empty, np.zeros(0, dtype=np.int64), RS)  # depth None -> 0
+    assert list(j.status) == ["unverified"] * 3
+    np.testing.assert_array_equal(j.observed_depth_m, 0.0)
+
+
+def test_class_without_rule_is_unverified():
+    rs = make_ruleset(drop=("river",))
+    g, lab = flat_ground(10.0, RIVER)
+    for cz in (12.0, 40.0):                   # 2 m (would violate 7.0) and 30 m
+        j = judge_one(cz, g, lab, 100.0, ruleset=rs)
+        assert j.ground_class[0] == "river"
+        assert np.isnan(j.threshold_m[0]) and np.isnan(j.margin_m[0])
+        assert j.clearance_m[0] == pytest.approx(cz - 10.0)
+        assert j.status[0] == "unverified"
+
+
+def test_ground_rule_depends_on_area():
+    g, lab = flat_ground(10.0, OTHER)
+    cond = np.array([[0.0, 0.0, 17.0]] * 4)             # 7.0 m over plain ground
+    area = np.array(["residential", "non_residential", "hard_to_reach", None], dtype=object)
+    j = judge_frame(1, cond, g, lab, RS, observed_depth_m=np.full(4, 7.0), area=area)
+    np.testing.assert_allclose(j.threshold_m, [7.5, 6.5, 5.5, 6.5])
+    assert list(j.status) == ["violation", "safe", "safe", "safe"]
+    j = judge_frame(1, cond, g, lab, RS, observed_depth_m=np.full(4, 7.0), area="residential")
+    assert list(j.status) == ["violation"] * 4
+    with pytest.raises(CorridorError, match="residental"):
+        judge_frame(1, cond, g, lab, RS, area="residental")
+
+
+def test_nan_conductor_points_are_unverified_and_nan_ground_ignored():
+    g, lab = flat_ground(10.0, TREE)
+    g = np.vstack([g, [[0.0, 0.0, np.nan]], [[np.nan, 0.0, 19.0]]])
+    lab = np.r_[lab, [TREE, TREE]]
+    cond = np.array([[0.0, 0.0, 20.0], [np.nan, 0.0, 20.0], [0.0, 0.0, np.nan]])
+    j = judge_frame(1, cond, g, lab, RS, observed_depth_m=np.full(3, 50.0))
+    assert j.status[0] == "safe" and j.clearance_m[0] == pytest.approx(10.0)
+    assert list(j.status[1:]) == ["unverified", "unverified"]
+    assert np.isnan(j.clearance_m[1:]).all() and np.isnan(j.threshold_m[1:]).all()
+    assert list(j.ground_class[1:]) == [None, None]
+
+
+def test_many_points_vectorized_agree_with_single_points():
+    rng = np.random.default_rng(5)
+    g = np.column_stack([rng.uniform(-5, 5, 20000), rng.uniform(-5, 5, 20000),
+                         rng.uniform(10, 20, 20000)])
+    lab = rng.integers(0, 5, 20000)
+    cond = np.column_stack([rng.uniform(-4, 4, 50), rng.uniform(-4, 4, 50), rng.uniform(15, 30, 50)])
+    depth = rng.uniform(0, 30, 50)
+    batch = judge_frame(3, cond, g, lab, RS, observed_depth_m=depth)
+    for i in range(0, 50, 7):
+        one = judge_frame(3, cond[i:i + 1], g, lab, RS, observed_depth_m=depth[i:i + 1])
+        np.testing.assert_allclose(one.ground_alt_m, batch.ground_alt_m[i:i + 1], atol=1e-5)
+        assert one.status[0] == batch.status[i] and one.ground_class[0] == batch.ground_class[i]
+
+
+# --- against a brute-force reference -------------------------------------------------
+
+def reference_direct(cond, ground, labels, p: JudgeParams):
+    """Loop version of the direct support rule; NaN where not directly supported."""
+    alt = np.full(len(cond), np.nan)
+    cls = np.full(len(cond), -1)
+    for i, (x, y, z) in enumerate(cond):
+        d2 = (ground[:, 0] - x) ** 2 + (ground[:, 1] - y) ** 2
+        m = (d2 <= p.support_radius_m ** 2) & (ground[:, 2] <= z)
+        if m.sum() < p.min_support_points:
+            continue
+        zs, ls = ground[m, 2], labels[m]
+        o = np.argsort(-zs, kind="stable")
+        zs, ls = zs[o], ls[o]
+        k = 1 if len(zs) >= 3 and zs[0] - zs[1] > p.outlier_gap_m else 0
+        alt[i], cls[i] = zs[k], ls[k]
+    return alt, cls
+
+
+@pytest.mark.parametrize("seed, params, walk_steps, dense", [
+    (0, JudgeParams(), 12, True),
+    (1, JudgeParams(cell_size_m=0.5), 12, True),
+    (2, JudgeParams(support_radius_m=0.8, fill_radius_m=2.0, min_support_points=5), 12, True),
+    (3, JudgeParams(cell_size_m=0.1, outlier_gap_m=0.3), 12, True),
+    (4, JudgeParams(), 0, True),        # everything through the one-shot enumeration
+    (5, JudgeParams(cell_size_m=0.5), 1, False),   # sparse grid (binary searches only)
+])
+def test_direct_support_matches_brute_force(seed, params, walk_steps, dense, monkeypatch):
+    import clearance_engine.judge as judge_mod
+    monkeypatch.setattr(judge_mod, "_WALK_STEPS", walk_steps)
+    if not dense:
+        monkeypatch.setattr(judge_mod, "_DENSE_CELLS", 0)
+    rng = np.random.default_rng(seed)
+    m = 6000
+    g = np.column_stack([rng.uniform(-6, 6, m), rng.uniform(-6, 6, m), rng.uniform(0, 12, m)])
+    floor = rng.random(m) < 0.3                          # a floor under the noise
+    g[floor, 2] = 2.0 + rng.normal(0, 1e-3, floor.sum())  # (no exact ties: their class is arbitrary)
+    lab = rng.integers(0, 5, m)
+    # dense clumps: partial cells must be walked past many out-of-disk points
+    clump, clab = disk_points(1.0, 1.0, rng.uniform(5, 11, 3000), 1.0, 3000, rng, TREE)
+    g, lab = np.vstack([g, clump]), np.r_[lab, clab]
+    n = 400
+    cond = np.column_stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(3, 14, n)])
+    cond[:100, :2] = rng.uniform(0.0, 2.0, (100, 2))     # over the clump
+    alt, cls = ground_below(cond, g, lab, params)
+    ref_alt, ref_cls = reference_direct(cond, g, lab, params)
+    direct = np.isfinite(ref_alt)
+    assert direct.sum() > 200
+    np.testing.assert_allclose(alt[direct], ref_alt[direct], atol=1e-5)
+    np.testing.assert_array_equal(cls[direct], ref_cls[direct])
+    # where there is no direct support the fill never reports ground above the
+    # highest point (not above the conductor) within the fill radius plus a cell
+    reach = params.fill_radius_m + params.cell_m * np.sqrt(2)
+    for i in np.flatnonzero(~direct & np.isfinite(alt)):
+        d2 = (g[:, 0] - cond[i, 0]) ** 2 + (g[:, 1] - cond[i, 1]) ** 2
+        near = (d2 <= reach ** 2) & (g[:, 2] <= cond[i, 2] + 1e-6)
+        assert alt[i] <= g[near, 2].max() + 1e-6
+
+
+# --- the invariant: never safe without the column observed ------------------------------
+
+scene = st.fixed_dictionaries({
+    "seed": st.integers(0, 2 ** 31 - 1),
+    "n_cond": st.integers(1, 25),
+    "n_ground": st.integers(0, 400),
+    "depth_kind": st.sampled_from(["uniform", "zero", "nan", "mixed", "huge"]),
+    "area": st.sampled_from([None, "residential", "hard_to_reach", "mixed"]),
+    "drop": st.sampled_from([(), ("river",), ("tree", "road")]),
+    "loose": st.booleans(),
+})
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scene)
+def test_never_safe_unless_observed_deep_enough(s):
+    rng = np.random.default_rng(s["seed"])
+    rs = make_ruleset(drop=s["drop"])
+    g = np.column_stack([rng.uniform(-3, 3, s["n_ground"]), rng.uniform(-3, 3, s["n_ground"]),
+                         rng.uniform(0, 20, s["n_ground"])])
+    lab = rng.integers(0, 5, s["n_ground"])
+    n = s["n_cond"]
+    cond = np.column_stack([rng.uniform(-3, 3, n), rng.uniform(-3, 3, n), rng.uniform(0, 30, n)])
+    cond[rng.random(n) < 0.1] = np.nan
+    depth = {"uniform": rng.uniform(0, 30, n), "zero": np.zeros(n), "nan": np.full(n, np.nan),
+             "huge": np.full(n, 1e9),
+             "mixed": np.where(rng.random(n) < 0.5, rng.uniform(0, 10, n), np.nan)}[s["depth_kind"]]
+    area = s["area"]
+    if area == "mixed":
+        area = rng.choice(np.array(list(records.AREAS) + [None], dtype=object), n)
+    params = JudgeParams(require_column_to_surface=not s["loose"], min_support_points=1)
+    j = judge_frame(1, cond, g, lab, rs, observed_depth_m=depth, area=area, params=params)
+
+    areas = (np.full(n, records.DEFAULT_AREA, dtype=object) if area is None
+             else np.broadcast_to(np.asarray(area, dtype=object), (n,)))
+    for i in range(n):
+        a = areas[i] if areas[i] is not None else records.DEFAULT_AREA
+        st_i, c, t, m, d = j.status[i], j.clearance_m[i], j.threshold_m[i], j.margin_m[i], depth[i]
+        assert st_i in records.STATUSES
+        if not np.isfinite(cond[i]).all():
+            assert st_i == "unverified" and np.isnan(c)
+        if np.isfinite(c):
+            assert c == pytest.approx(cond[i, 2] - j.ground_alt_m[i])
+            assert c >= -1e-6                          # ground above the conductor is ignored
+            assert j.ground_class[i] in records.GROUND_CLASSES
+            rule = rs.rule_for(j.ground_class[i], "vertical", a)
+            if rule is None:
+                assert np.isnan(t) and st_i == "unverified"
+            else:
+                assert t == rule.min_distance_m and m == rule.warning_margin_m
+                assert (st_i == "violation") == (c < t)
+        else:
+            assert j.ground_class[i] is None and np.isnan(t)
+            assert st_i != "violation" and st_i != "warning"
+        if st_i == "safe":
+            if np.isfinite(c):
+                assert np.isfinite(t) and d >= t + m and c >= t + m
+                if not s["loose"]:
+                    assert d >= min(c, rs.max_vertical_m(a))
+            else:
+                assert d >= rs.max_vertical_m(a)
+        if st_i == "warning":
+            assert d >= t and t <= c < t + m
+
+
+def test_decide_status_nan_never_safe():
+    nan = np.nan
+    st_ = decide_status(np.array([nan, 10.0, 10.0, nan]), np.array([nan, nan, 3.5, nan]),
+                        np.array([nan, nan, 0.5, nan]), np.array([nan, 50.0, nan, 50.0]),
+                        np.array([8.5, 8.5, 8.5, nan]))
+    assert list(st_) == ["unverified"] * 4
+
+
+# --- boundaries -----------------------------------------------------------------------
+
+def test_shape_and_dtype_errors():
+    g, lab = flat_ground(10.0)
+    cond = np.zeros((2, 3))
+    with pytest.raises(ShapeError, match="conductor_points_world"):
+        judge_frame(1, np.zeros((2, 2)), g, lab, RS)
+    with pytest.raises(ShapeError, match="ground_points_world"):
+        judge_frame(1, cond, g[:, :2], lab, RS)
+    with pytest.raises(ShapeError, match="ground_labels"):
+        judge_frame(1, cond, g, lab[:-1], RS)
+    with pytest.raises(ShapeError, match="integer"):
+        judge_frame(1, cond, g, lab.astype(float), RS)
+    bad = lab.copy()
+    bad[0] = 5
+    with pytest.raises(ShapeError, match="out of range"):
+        judge_frame(1, cond, g, bad, RS)
+    bad[0] = -1
+    with pytest.raises(ShapeError, match="out of range"):
+        judge_frame(1, cond, g, bad, RS)
+    with pytest.raises(ShapeError, match="observed_depth_m"):
+        judge_frame(1, cond, g, lab, RS, observed_depth_m=np.zeros(3))
+    with pytest.raises(ShapeError, match="span_id"):
+        judge_frame(1, cond, g, lab, RS, span_id=np.array(["a"], dtype=object))
+    with pytest.raises(ShapeError, match="chainage_m"):
+        judge_frame(1, cond, g, lab, RS, chainage_m=np.zeros((2, 1)))
+    with pytest.raises(ShapeError, match="area"):
+        judge_frame(1, cond, g, lab, RS, area=np.array(["residential"], dtype=object))
+
+
+def test_empty_frame_and_bad_params():
+    j = judge_frame(1, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=int), RS)
+    assert len(j) == 0 and j.counts() == {s: 0 for s in records.STATUSES}
+    with pytest.raises(ClearanceError):
+        JudgeParams(support_radius_m=0.0)
+    with pytest.raises(ClearanceError):
+        JudgeParams(support_radius_m=1.0, fill_radius_m=0.5)
+    with pytest.raises(ClearanceError):
+        JudgeParams(cell_size_m=2.0)
