@@ -6,6 +6,7 @@ traceback.
 """
 from __future__ import annotations
 
+import logging
 import sys
 
 import click
@@ -29,8 +30,11 @@ class _Group(click.Group):
 
 @click.group(cls=_Group)
 @click.version_option(__version__, prog_name="clearance")
-def main():
+@click.option("-v", "--verbose", count=True, help="More log output on stderr (-v info, -vv debug).")
+def main(verbose):
     """clearance-engine: power line corridor clearance, judged against rule tables."""
+    level = logging.WARNING if verbose == 0 else logging.INFO if verbose == 1 else logging.DEBUG
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
 
 
 def _register() -> None:

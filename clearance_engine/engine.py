@@ -1,0 +1,94 @@
+"""The per-frame engine: locate, judge, track, store, notify.
+
+Perception (plugins) turns images into points; this module takes the points
+of one frame set in world coordinates and does everything that follows,
+with no torch and no cv2. The onboard runner and ``clearance demo`` both
+drive it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .arrays import check_shape
+from .judge import JudgeParams, judge_frame
+from .records import FrameJudgement, Track
+from .tracker import SpanTracker
+
+
+@dataclass
+class FrameResult:
+    judgement: FrameJudgement
+    touched_tracks: list[Track]
+    newly_confirmed: list[Track]
+
+
+@dataclass
+class Engine:
+    """Judges frame sets against one corridor and one rule table.
+
+    corridor: clearance_engine.corridor.Corridor (spans, chainage, areas).
+    ruleset:  clearance_engine.rules.RuleSet for the corridor's voltage.
+    store:    optional FindingsStore; ``run_id`` from ``store.open_run``.
+    hook:     optional pluggy hook relay (``pm.hook``) for observers.
+    """
+
+    corridor: object
+    ruleset: object
+    store: object | None = None
+    run_id: int | None = None
+    hook: object | None = None
+    tracker: SpanTracker = field(default_factory=SpanTracker)
+    judge_params: JudgeParams = field(default_factory=JudgeParams)
+
+    def process(self, frame_ts: int, conductor_points_world, ground_points_world, ground_labels,
+                observed_depth_m=None, conductor_id=None) -> FrameResult:
+        """Judge one frame set, update the tracks, commit it, call observers.
+
+        conductor_points_world: (N, 3) float64, world frame.
+        ground_points_world:    (M, 3) float64, world frame.
+        ground_labels:          (M,) int, indices into records.GROUND_CLASSES.
+        observed_depth_m:       (N,) float64, column depth observed without a gap.
+        conductor_id:           (N,) object or None.
+        """
+        cond = check_shape(conductor_points_world, ["N", 3], "conductor_points_world")
+        where = self.corridor.locate(cond)
+        judgement = judge_frame(
+            int(frame_ts), cond, ground_points_world, ground_labels, self.ruleset,
+            observed_depth_m=observed_depth_m, conductor_id=conductor_id,
+            span_id=where.span_id, chainage_m=where.chainage_m,
+            area=self.corridor.area_of(where.span_id), params=self.judge_params,
+        )
+        update = self.tracker.update(judgement)
+        touched = _unique_tracks(update.new + update.updated)
+        if self.store is not None:
+            self.store.write_frame(self.run_id, judgement, touched)
+        if self.hook is not None:
+            self.hook.clearance_on_frame_judged(judgement=judgement, frame_ts=int(frame_ts))
+            for track in update.newly_confirmed:
+                self.hook.clearance_on_violation_confirmed(track=track)
+        return FrameResult(judgement, touched, list(update.newly_confirmed))
+
+    def record_degraded(self, frame_ts: int, reason: str) -> None:
+        """A frame set that cannot be judged: stored with its reason, the run goes on."""
+        if self.store is not None:
+            self.store.write_frame(self.run_id, None, (), degraded_reason=reason,
+                                   frame_ts=int(frame_ts))
+        if self.hook is not None:
+            self.hook.clearance_on_frame_degraded(frame_ts=int(frame_ts), reason=reason)
+
+
+def _unique_tracks(tracks: list[Track]) -> list[Track]:
+    seen, out = set(), []
+    for t in tracks:
+        if t.id not in seen:
+            seen.add(t.id)
+            out.append(t)
+    return out
+
+
+def clearance_errors(judged: FrameJudgement, true_clearance_m: np.ndarray) -> np.ndarray:
+    """Measured minus true clearance where a clearance was measured, (K,) float64."""
+    ok = np.isfinite(judged.clearance_m)
+    return judged.clearance_m[ok] - np.asarray(true_clearance_m, dtype=np.float64)[ok]
