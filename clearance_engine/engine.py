@@ -43,7 +43,8 @@ class Engine:
     judge_params: JudgeParams = field(default_factory=JudgeParams)
 
     def process(self, frame_ts: int, conductor_points_world, ground_points_world, ground_labels,
-                observed_depth_m=None, conductor_id=None) -> FrameResult:
+                observed_depth_m=None, conductor_id=None,
+                column_reaches_surface=None) -> FrameResult:
         """Judge one frame set, update the tracks, commit it, call observers.
 
         conductor_points_world: (N, 3) float64, world frame.
@@ -51,6 +52,7 @@ class Engine:
         ground_labels:          (M,) int, indices into records.GROUND_CLASSES.
         observed_depth_m:       (N,) float64, column depth observed without a gap.
         conductor_id:           (N,) object or None.
+        column_reaches_surface: (N,) bool or None, see judge.judge_frame.
         """
         cond = check_shape(conductor_points_world, ["N", 3], "conductor_points_world")
         where = self.corridor.locate(cond)
@@ -59,6 +61,7 @@ class Engine:
             observed_depth_m=observed_depth_m, conductor_id=conductor_id,
             span_id=where.span_id, chainage_m=where.chainage_m,
             area=self.corridor.area_of(where.span_id), params=self.judge_params,
+            column_reaches_surface=column_reaches_surface,
         )
         update = self.tracker.update(judgement)
         touched = _unique_tracks(update.new + update.updated)

@@ -84,6 +84,8 @@ class JudgeParams:
                         highest (with >= 3 supporting points); inf disables.
     cell_size_m:        grid cell; None -> support_radius_m / 2.
     require_column_to_surface: see the module docstring ("covered").
+    surface_match_m:    a column that ended on a surface hit this close to the
+                        judged surface counts as observed down to it.
     """
 
     support_radius_m: float = 0.5
@@ -93,6 +95,7 @@ class JudgeParams:
     outlier_gap_m: float = 1.0
     cell_size_m: float | None = None
     require_column_to_surface: bool = True
+    surface_match_m: float = 0.5
 
     def __post_init__(self):
         if not (self.support_radius_m > 0 and math.isfinite(self.support_radius_m)):
@@ -102,6 +105,9 @@ class JudgeParams:
                                  f"got {self.fill_radius_m}")
         if self.min_support_points < 1 or self.min_fill_cells < 1:
             raise ClearanceError("JudgeParams.min_support_points and min_fill_cells must be >= 1")
+        if not 0 <= self.surface_match_m <= self.support_radius_m * 2:
+            raise ClearanceError("JudgeParams.surface_match_m must be in [0, 2 x support_radius_m], "
+                                 f"got {self.surface_match_m}")
         if not self.outlier_gap_m > 0:
             raise ClearanceError(f"JudgeParams.outlier_gap_m must be > 0, got {self.outlier_gap_m}")
         if self.cell_size_m is not None and not (0 < self.cell_size_m <= self.support_radius_m):
@@ -116,6 +122,7 @@ class JudgeParams:
 def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, ground_labels,
                 ruleset: RuleSet, *, observed_depth_m=None, conductor_id=None, span_id=None,
                 chainage_m=None, area=None, class_names=records.GROUND_CLASSES,
+                column_reaches_surface=None,
                 params: JudgeParams = JudgeParams()) -> records.FrameJudgement:
     """Judge every conductor point of one frame set against ``ruleset``.
 
@@ -130,6 +137,11 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
     chainage_m:             (N,) float64 or None (all NaN).
     area:                   (N,) object of area names (records.AREAS), one name
                             for all, or None; None entries -> records.DEFAULT_AREA.
+    column_reaches_surface: (N,) bool or None: the observed column ended on a
+                            surface hit (observability.observe_columns). Where it
+                            did within params.surface_match_m of the judged
+                            surface, the observed depth is that surface's depth
+                            (the voxelized depth is only resolved to a voxel).
     Returns a records.FrameJudgement with every array of length N.
     """
     cond = check_shape(conductor_points_world, ["N", 3], "conductor_points_world")
@@ -152,6 +164,11 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
     ground_alt, cls = ground_below(cond, ground, labels, params)
     surface = np.isfinite(ground_alt)
     clearance = np.where(surface, cond[:, 2] - ground_alt, np.nan)
+    if column_reaches_surface is not None:
+        reached = check_shape(column_reaches_surface, ["N"], "column_reaches_surface", dtype=bool)
+        with np.errstate(invalid="ignore"):
+            same = reached & surface & (np.abs(depth - clearance) <= params.surface_match_m)
+        depth = np.where(same, np.maximum(depth, clearance), depth)
 
     # Rule tables per (class, area): a handful of entries, looped over classes
     # and areas, never over points.

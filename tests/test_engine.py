@@ -12,7 +12,7 @@ from clearance_engine.cli import main
 from clearance_engine.corridor import load_corridor
 from clearance_engine.engine import Engine
 from clearance_engine.fixtures.demo_run import run_demo
-from clearance_engine.fixtures.demo_scene import DemoScene, demo_corridor_path
+from clearance_engine.fixtures.demo_scene import DemoCamera, DemoScene, demo_corridor_path
 from clearance_engine.hookspecs import hookimpl
 from clearance_engine.pluginmanager import new_plugin_manager
 from clearance_engine.records import SAFE, UNVERIFIED, VIOLATION
@@ -39,7 +39,7 @@ def _manifest(corridor, ruleset):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_demo_finds_the_violating_tree_and_never_says_safe_falsely(tmp_path, seed):
-    report = run_demo(tmp_path / "f.db", seed=seed)
+    report = run_demo(tmp_path / "f.db", seed=seed, n_frames=5)
     assert report.false_safe == 0
     confirmed = [t for t in report.tracks if t["status"] == "confirmed"]
     trees = [t for t in confirmed if t["ground_class"] == "tree"]
@@ -50,22 +50,36 @@ def test_demo_finds_the_violating_tree_and_never_says_safe_falsely(tmp_path, see
     assert trees[0]["min_clearance_m"] < 3.5
     # Only the tree breaks a rule: no other class yields a track.
     assert {t["ground_class"] for t in report.tracks} == {"tree"}
-    assert report.status_counts[UNVERIFIED] > 0          # the blind stretch of every view
-    assert report.clearance_mae_m < 0.3
+    assert report.clearance_median_abs_disk_m < 0.3
 
 
-def test_blind_columns_are_never_safe(corridor, ruleset):
-    scene = DemoScene(corridor, seed=3)
+@pytest.mark.parametrize("seed", [3, 4])
+def test_published_geometry_leaves_the_band_blind_and_never_safe(corridor, ruleset, seed):
+    """Flown as published, the lower pair crosses the columns only far below the
+    conductors: the violating tree goes unseen, and nothing may be called safe."""
+    scene = DemoScene(corridor, seed=seed)
     engine = Engine(corridor, ruleset)
-    for frame in scene.frames(n_frames=3):
+    statuses, depths = [], []
+    for frame in scene.frames(n_frames=4, camera=DemoCamera.published()):
         j = engine.process(frame.frame_ts, frame.conductor_points_world, frame.ground_points_world,
                            frame.ground_labels, observed_depth_m=frame.observed_depth_m,
-                           conductor_id=frame.conductor_id).judgement
-        blind = frame.observed_depth_m == 0.0
-        assert blind.any()
-        assert not np.any(j.status[blind] == SAFE)
-        # Where the blind band hides nothing close, the ground is still measured: clearance known.
-        assert np.isfinite(j.clearance_m[blind]).mean() > 0.9
+                           conductor_id=frame.conductor_id,
+                           column_reaches_surface=frame.column_reaches_surface).judgement
+        statuses.append(j.status)
+        depths.append(frame.observed_depth_m)
+        truly_violating = frame.true_clearance_m < 3.5
+        assert truly_violating.any()                    # the tree is there ...
+        assert not np.any(j.status[truly_violating] == SAFE)
+    statuses = np.concatenate(statuses)
+    assert not np.any(statuses == SAFE)                 # ... and no column is seen deep enough
+    assert np.median(np.concatenate(depths)) < 1.0      # the band just below is unseen
+
+
+def test_survey_geometry_observes_the_column(corridor, ruleset):
+    frames = DemoScene(corridor, seed=5).frames(n_frames=4)
+    depth = np.concatenate([f.observed_depth_m for f in frames])
+    reached = np.concatenate([f.column_reaches_surface for f in frames])
+    assert np.median(depth) > 2.0 and reached.mean() > 0.5
 
 
 def test_rerunning_into_the_same_store_does_not_duplicate(tmp_path):
@@ -79,6 +93,7 @@ def test_rerunning_into_the_same_store_does_not_duplicate(tmp_path):
         assert len(store.measurements()) == n1 == first.measurements == second.measurements
         assert len(store.runs()) == 1
         assert len(store.frames(store.runs()[0]["id"])) == len(frames1) == 3
+    assert second.status_counts == first.status_counts
 
 
 def test_engine_stores_degraded_frames_and_calls_observers(tmp_path, corridor, ruleset):

@@ -13,7 +13,7 @@ import click
 @click.option("--db", "db_path", type=click.Path(dir_okay=False), default=None,
               help="Findings store to write (default: a new file in a temporary folder).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Scene seed.")
-@click.option("--frames", "n_frames", type=click.IntRange(1, 200), default=6, show_default=True,
+@click.option("--frames", "n_frames", type=click.IntRange(1, 200), default=8, show_default=True,
               help="Key frames along the span.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 def command(db_path, seed, n_frames, as_json):

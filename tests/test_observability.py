@@ -1,0 +1,76 @@
+"""Observed column depth from matched rays (free space + surface hits)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clearance_engine.errors import ClearanceError, ShapeError
+from clearance_engine.observability import ColumnParams, observe_columns, observed_depth
+
+
+def _line(z=20.0, n=40):
+    # Within x 10..30 every column of the tests' ground is crossed by rays near
+    # the conductor height (the ground reaches far enough behind the line).
+    xs = np.linspace(10.0, 30.0, n)
+    return np.column_stack([xs, np.zeros(n), np.full(n, z)])
+
+
+def _ground(z=0.0, x=(-10, 50), y=(-10, 60), step=0.25):
+    gx, gy = np.meshgrid(np.arange(*x, step), np.arange(*y, step))
+    return np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, z)])
+
+
+def test_camera_above_and_beside_sees_the_column_down_to_the_ground():
+    obs = observe_columns(_line(), np.array([20.0, -25.0, 35.0]), _ground())
+    assert np.all(obs.reaches_surface)
+    # Depth resolved to a voxel (0.25 m) around the true 20 m.
+    assert np.all(np.abs(obs.depth_m - 20.0) <= 0.5)
+
+
+def test_published_geometry_leaves_the_band_below_unseen():
+    cam = np.array([20.0, -22.0, 20.0])            # conductor height, 22 m beside
+    ends = _ground()
+    v = ends - cam
+    down = np.degrees(np.arctan2(-v[:, 2], np.hypot(v[:, 0], v[:, 1])))
+    ends = ends[(down > 53.6) & (down < 66.4)]     # the lower pair's vertical field of view
+    obs = observe_columns(_line(), cam, ends)
+    assert np.all(obs.depth_m == 0.0) and not obs.reaches_surface.any()
+
+
+def test_column_stops_at_the_first_surface():
+    ground = _ground()
+    # A flat crown 5 m below the conductors around x = 20: its top is what the rays hit.
+    crown = _ground(z=15.0, x=(17, 23), y=(-2, 2), step=0.1)
+    keep = ~((np.abs(ground[:, 0] - 20) < 6) & (ground[:, 1] > -3) & (ground[:, 1] < 12))
+    ends = np.vstack([ground[keep], crown])
+    cond = _line()
+    obs = observe_columns(cond, np.array([20.0, -25.0, 35.0]), ends)
+    over = np.abs(cond[:, 0] - 20.0) < 2.0
+    assert np.all(np.abs(obs.depth_m[over] - 5.0) <= 0.5) and obs.reaches_surface[over].all()
+
+
+def test_a_gap_in_the_rays_stops_the_observed_depth():
+    cam = np.array([20.0, -25.0, 35.0])
+    ends = _ground()
+    # Drop every ray crossing the column (y = 0) between 3 and 8 m below the conductor.
+    t = (0.0 - cam[1]) / (ends[:, 1] - cam[1])
+    z_at_column = cam[2] + t * (ends[:, 2] - cam[2])
+    crosses = (ends[:, 1] > 0) & (z_at_column < 17.0) & (z_at_column > 12.0)
+    obs = observe_columns(_line(), cam, ends[~crosses])
+    assert np.all(obs.depth_m <= 3.5) and np.all(obs.depth_m >= 2.5)
+    assert not obs.reaches_surface.any()
+
+
+def test_bad_input_and_nan_rows():
+    cond = _line()
+    cond[0] = np.nan
+    d = observed_depth(cond, np.array([20.0, -25.0, 35.0]), _ground())
+    assert d[0] == 0.0 and np.all(d[1:] > 19)
+    with pytest.raises(ShapeError):
+        observed_depth(np.zeros((3, 2)), np.zeros(3), np.zeros((4, 3)))
+    with pytest.raises(ClearanceError):
+        observed_depth(cond, np.zeros((2, 3)), np.zeros((4, 3)))
+    with pytest.raises(ClearanceError):
+        ColumnParams(radius_m=0)
+    with pytest.raises(ClearanceError):
+        observed_depth(np.array([[0, 0, 10.0], [1e5, 1e5, 10.0]]), np.zeros(3), np.zeros((4, 3)))
