@@ -1,16 +1,23 @@
-"""Exports of a findings store: GeoJSON (RFC 7946) and CSV.
+"""Exports of a findings store: GeoJSON (RFC 7946), CSV, KML and GeoPackage.
 
 The contract is findings-export.md (the shared docs, ../shared/docs/): every
 property listed there, in that order, with null (never NaN) for missing
 values; coordinates [longitude, latitude, ellipsoidal height] in WGS 84.
-Properties added here beyond the contract: measurement_id, run_id and
-margin_m on measurements, run_id on violations.
+Properties added here beyond the contract: measurement_id, run_id,
+margin_m and review_note on measurements, run_id and review_note on
+violations.
+
+KML (Google Earth) is written with the standard library (xml.etree); its
+placemarks are clamped to the ground (see KML_ALTITUDE_NOTE). GeoPackage
+(QGIS) is written through pyogrio (GDAL), imported only when asked for.
 """
 from __future__ import annotations
 
 import csv
 import json
 import math
+
+import numpy as np
 from collections.abc import Iterator
 from typing import IO
 
@@ -25,13 +32,13 @@ MEASUREMENT_PROPERTIES = (
     "ground_class", "threshold_m", "status", "observed_depth_m", "design_clearance_m", "review",
     "rules",
     # additions
-    "measurement_id", "run_id", "margin_m",
+    "measurement_id", "run_id", "margin_m", "review_note",
 )
 VIOLATION_PROPERTIES = (
     "kind", "id", "ground_class", "min_clearance_m", "threshold_m", "span_id", "chainage_m",
     "first_ts", "last_ts", "frames", "status", "review", "rules",
     # additions
-    "run_id",
+    "run_id", "review_note",
 )
 COORDINATE_COLUMNS = ("longitude", "latitude", "height_m")
 
@@ -95,6 +102,7 @@ def measurement_records(store: FindingsStore, judgement_set: int | None = None,
             "measurement_id": int(m["measurement_id"]),
             "run_id": int(m["run_id"]),
             "margin_m": _num(m["margin_m"]),
+            "review_note": m["review_note"],
         }
         yield props, _position(m["lon"], m["lat"], m["h"])
 
@@ -118,30 +126,42 @@ def violation_records(store: FindingsStore, judgement_set: int | None = None,
             "review": t["review"],
             "rules": t["rules_id"],
             "run_id": int(t["run_id"]),
+            "review_note": t["review_note"],
         }
         yield props, _position(t["lon"], t["lat"], t["h"])
 
 
-def _records(store, kind, judgement_set):
+def _check_statuses(status) -> None:
+    if status is None:
+        return
+    values = [status] if isinstance(status, str) else list(status)
+    bad = sorted(set(values) - set(STATUSES))
+    if bad:
+        raise StoreError(f"status {bad} not one of {STATUSES}")
+
+
+def _records(store, kind, judgement_set, status=None):
     _check_kind(kind)
+    _check_statuses(status)
     jset = _resolve(store, judgement_set)
     if jset is None:  # empty store: nothing judged yet
         return
     if kind in (None, "measurement"):
-        yield from measurement_records(store, jset)
+        yield from measurement_records(store, jset, status=status)
     if kind in (None, "violation"):
         yield from violation_records(store, jset)
 
 
 def export_geojson(store: FindingsStore, *, kind: str | None = None,
-                   judgement_set: int | None = None) -> dict:
+                   judgement_set: int | None = None, status=None) -> dict:
     """An RFC 7946 FeatureCollection of measurements and/or violation tracks.
 
     kind: None (both), "measurement" or "violation". judgement_set: None for
-    the latest set. Dump it with ``dumps_geojson`` (no NaN tokens).
+    the latest set. status: measurement status(es) to keep (None: all;
+    tracks are always kept). Dump it with ``dumps_geojson`` (no NaN tokens).
     """
     features = []
-    for props, pos in _records(store, kind, judgement_set):
+    for props, pos in _records(store, kind, judgement_set, status):
         geometry = None if pos is None else {"type": "Point", "coordinates": pos}
         features.append({"type": "Feature", "geometry": geometry, "properties": props})
     return {"type": "FeatureCollection", "features": features}
@@ -174,7 +194,7 @@ def _cell(value) -> str:
 
 
 def export_csv(store: FindingsStore, out_stream: IO[str], *, kind: str | None = None,
-               judgement_set: int | None = None) -> int:
+               judgement_set: int | None = None, status=None) -> int:
     """Write one CSV row per feature (header first) to a text stream; returns the row count.
 
     Columns: ``csv_columns(kind)``; a property a row's kind lacks, and null,
@@ -184,7 +204,7 @@ def export_csv(store: FindingsStore, out_stream: IO[str], *, kind: str | None = 
     writer = csv.writer(out_stream, lineterminator="\n")
     writer.writerow(cols)
     n = 0
-    for props, pos in _records(store, kind, judgement_set):
+    for props, pos in _records(store, kind, judgement_set, status):
         row = dict(props)
         lon, lat, h = (list(pos) + [None] * 3)[:3] if pos else (None, None, None)
         row.update(longitude=lon, latitude=lat, height_m=h)
@@ -194,10 +214,12 @@ def export_csv(store: FindingsStore, out_stream: IO[str], *, kind: str | None = 
 
 
 def list_findings(store: FindingsStore, *, statuses=(VIOLATION, WARNING),
-                  judgement_set: int | None = None) -> dict:
+                  judgement_set: int | None = None, span=None, ground_class=None) -> dict:
     """What ``clearance audit list`` shows: violation tracks, the measurements
     of the given statuses, and counts per status over the whole set.
 
+    span, ground_class: a value or a sequence of values; they filter the
+    tracks and measurements listed (the counts stay those of the whole set).
     Returns {"judgement_set", "rules", "counts": {status: n},
     "track_counts": {status: n}, "tracks": [properties], "measurements":
     [properties]}; each properties dict as in the export plus longitude,
@@ -213,12 +235,253 @@ def list_findings(store: FindingsStore, *, statuses=(VIOLATION, WARNING),
            "counts": counts, "track_counts": track_counts, "tracks": [], "measurements": []}
     if jset is None:
         return out
+    spans = None if span is None else ({span} if isinstance(span, str) else set(span))
+    classes = None if ground_class is None else (
+        {ground_class} if isinstance(ground_class, str) else set(ground_class))
 
     def flat(props, pos):
         lon, lat, h = (list(pos) + [None] * 3)[:3] if pos else (None, None, None)
         return {**props, "longitude": lon, "latitude": lat, "height_m": h}
 
-    out["tracks"] = [flat(p, q) for p, q in violation_records(store, jset)]
+    def keep(props):
+        return ((spans is None or props["span_id"] in spans)
+                and (classes is None or props["ground_class"] in classes))
+
+    out["tracks"] = [flat(p, q) for p, q in violation_records(store, jset) if keep(p)]
     if statuses:
-        out["measurements"] = [flat(p, q) for p, q in measurement_records(store, jset, status=statuses)]
+        out["measurements"] = [flat(p, q) for p, q in measurement_records(store, jset, status=statuses)
+                               if keep(p)]
     return out
+
+
+# --------------------------------------------------------------------------
+# KML (Google Earth)
+# --------------------------------------------------------------------------
+
+KML_NS = "http://www.opengis.net/kml/2.2"
+# KML colours are aabbggrr.
+KML_STATUS_COLORS = {
+    "violation": "ff0000ff", "warning": "ff00a5ff", "safe": "ff00b400", "unverified": "ff9e9e9e",
+    "confirmed": "ff0000c8", "suspected": "ff00d7ff",
+}
+KML_ALTITUDE_MODE = "clampToGround"
+KML_ALTITUDE_NOTE = (
+    "Altitude: placemarks are clamped to the ground (altitudeMode clampToGround). Our heights are "
+    "WGS 84 ellipsoidal; Google Earth's absolute mode means above mean sea level, and no geoid "
+    "model is available offline to convert them (the geoid undulation is tens of metres), so no "
+    "absolute altitude is written. The conductor's ellipsoidal height is kept as the height_m "
+    "field and the clearance as clearance_m / min_clearance_m.")
+# KML SimpleField has no 64-bit integer: ns timestamps travel as strings
+# (a 32-bit int would overflow, a double would round them).
+_KML_INT_FIELDS = {"frames", "measurement_id", "run_id"}
+_KML_STRING_INTS = {"frame_ts", "first_ts", "last_ts"}
+_KML_DOUBLE_FIELDS = {"chainage_m", "clearance_m", "ground_alt_m", "threshold_m", "observed_depth_m",
+                      "design_clearance_m", "margin_m", "min_clearance_m", "height_m"}
+
+
+def _kml_type(name: str) -> str:
+    if name in _KML_INT_FIELDS:
+        return "int"
+    if name in _KML_DOUBLE_FIELDS:
+        return "double"
+    return "string"
+
+
+def _utc_iso(ts_ns: int) -> str:
+    import datetime as _dt
+    sec, ns = divmod(int(ts_ns), 1_000_000_000)
+    t = _dt.datetime.fromtimestamp(sec, _dt.timezone.utc)
+    return t.strftime("%Y-%m-%dT%H:%M:%S") + f".{ns // 1_000_000:03d}Z"
+
+
+def export_kml(store: FindingsStore, *, kind: str | None = None, judgement_set: int | None = None,
+               status=None) -> str:
+    """KML 2.2 text (Google Earth): one Folder of violation tracks and one Folder
+    per measurement status, placemarks styled by status, every export property
+    in typed ExtendedData (SchemaData), a TimeStamp per placemark.
+
+    Altitude mode: clampToGround (KML_ALTITUDE_NOTE says why); features without
+    a position are left out (the document's description counts them).
+    """
+    import xml.etree.ElementTree as ET
+
+    _check_kind(kind)
+    _check_statuses(status)
+    jset = _resolve(store, judgement_set)
+    # Plain tags under a default xmlns on the root: the same document, without
+    # ElementTree's per-element namespace resolution (3x faster to serialise).
+    def el(parent, tag, text=None, **attrib):
+        e = ET.SubElement(parent, tag, attrib)
+        if text is not None:
+            e.text = text
+        return e
+
+    root = ET.Element("kml", xmlns=KML_NS)
+    doc = el(root, "Document")
+    el(doc, "name", f"clearance findings: {store.path.name}")
+    rules = None if jset is None else store.judgement_set_rules(jset)
+    for key, color in KML_STATUS_COLORS.items():
+        style = el(doc, "Style", id=f"status-{key}")
+        icon = el(style, "IconStyle")
+        el(icon, "color", color)
+        el(icon, "scale", "1.2" if key in ("violation", "confirmed", "suspected") else "0.7")
+        label = el(style, "LabelStyle")
+        el(label, "scale", "0.8" if key in ("confirmed", "suspected") else "0")
+    schemas = {}
+    for k, props in (("measurement", MEASUREMENT_PROPERTIES), ("violation", VIOLATION_PROPERTIES)):
+        schema = el(doc, "Schema", name=k, id=f"schema-{k}")
+        for p in (*props, "height_m"):
+            sf = el(schema, "SimpleField", name=p, type=_kml_type(p))
+            el(sf, "displayName", p)
+        schemas[k] = props
+
+    folders: dict[str, object] = {}
+    left_out = 0
+    n = 0
+    records = [] if jset is None else list(_records(store, kind, jset, status))
+    order = {"violation": 0, "measurement": 1}
+    for props, pos in sorted(records, key=lambda r: order[r[0]["kind"]]):
+        if pos is None:
+            left_out += 1
+            continue
+        k = props["kind"]
+        folder_key = "violations" if k == "violation" else f"measurements_{props['status']}"
+        if folder_key not in folders:
+            f = el(doc, "Folder")
+            el(f, "name", folder_key)
+            folders[folder_key] = f
+        pm = el(folders[folder_key], "Placemark")
+        if k == "violation":
+            el(pm, "name", str(props["id"]))
+            mc = props["min_clearance_m"]
+            text = (f"{props['status']} violation, {props['ground_class']}: min clearance "
+                    f"{'unknown (top unseen)' if mc is None else f'{mc:.2f} m'} < "
+                    f"{props['threshold_m']} m, span {props['span_id']}, {props['frames']} frames")
+            ts = props["first_ts"]
+        else:
+            c = props["clearance_m"]
+            el(pm, "name", f"{props['status']} {'-' if c is None else f'{c:.2f} m'}")
+            t = props["threshold_m"]
+            text = (f"{props['status']}: clearance {'-' if c is None else f'{c:.2f} m'}, "
+                    f"{props['ground_class'] or 'no surface seen'}, threshold "
+                    f"{'none' if t is None else f'{t:g} m'}, span {props['span_id']}")
+            ts = props["frame_ts"]
+        if props.get("review"):
+            text += f"; review: {props['review']}" + (f" ({props['review_note']})"
+                                                      if props.get("review_note") else "")
+        el(pm, "description", text)
+        stamp = el(pm, "TimeStamp")
+        el(stamp, "when", _utc_iso(ts))
+        el(pm, "styleUrl", f"#status-{props['status']}")
+        ext = el(pm, "ExtendedData")
+        sd = el(ext, "SchemaData", schemaUrl=f"#schema-{k}")
+        values = dict(props)
+        values["height_m"] = pos[2] if len(pos) > 2 else None
+        for p in (*schemas[k], "height_m"):
+            v = values.get(p)
+            if v is None:
+                continue  # KML has no null: an absent field is unset
+            el(sd, "SimpleData", repr(v) if isinstance(v, float) else str(v), name=p)
+        point = el(pm, "Point")
+        el(point, "altitudeMode", KML_ALTITUDE_MODE)
+        el(point, "coordinates", f"{pos[0]!r},{pos[1]!r}")
+        n += 1
+    desc = (f"Judgement set {jset}, rules {rules}. {n} placemarks"
+            + (f"; {left_out} features without a position left out" if left_out else "")
+            + ". Styles by status: violation red, warning orange, safe green, unverified grey; "
+              "violation tracks dark red (confirmed) or yellow (suspected). " + KML_ALTITUDE_NOTE)
+    name = doc.find("name")
+    d = ET.Element("description")
+    d.text = desc
+    doc.insert(list(doc).index(name) + 1, d)
+    if n <= 5000:  # pretty for people; large files stay compact (and 2x faster)
+        ET.indent(root)
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+
+
+# --------------------------------------------------------------------------
+# GeoPackage (QGIS), through pyogrio
+# --------------------------------------------------------------------------
+
+GPKG_LAYERS = {"measurement": "measurements", "violation": "violations"}
+_GPKG_INT_FIELDS = {"frame_ts", "first_ts", "last_ts", "frames", "measurement_id", "run_id"}
+_GPKG_FLOAT_FIELDS = _KML_DOUBLE_FIELDS
+
+
+def export_gpkg(store: FindingsStore, path, *, kind: str | None = None,
+                judgement_set: int | None = None, status=None) -> dict[str, int]:
+    """Write a GeoPackage with a layer ``measurements`` and/or ``violations``
+    (Point Z, EPSG:4979: lon, lat, ellipsoidal height; the export properties as
+    typed fields, 64-bit integers for ns timestamps, NULL for missing).
+
+    The file is written next to ``path`` and moved into place, so an error
+    leaves no half file; an existing file is replaced. Returns {layer: features}.
+    Needs pyogrio (the ``audit`` extra); StoreError if it is missing.
+    """
+    import os
+    from pathlib import Path
+
+    try:
+        import pyogrio.raw
+        import shapely
+        from pyproj import CRS
+    except ImportError:
+        raise StoreError("GeoPackage export needs pyogrio: pip install 'clearance-engine[audit]'") \
+            from None
+    _check_kind(kind)
+    _check_statuses(status)
+    jset = _resolve(store, judgement_set)
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.gpkg")
+    if tmp.exists():
+        tmp.unlink()
+    rules = "" if jset is None else store.judgement_set_rules(jset)
+    wkt = CRS("EPSG:4979").to_wkt()
+    counts: dict[str, int] = {}
+    try:
+        for k, props_names in (("measurement", MEASUREMENT_PROPERTIES),
+                               ("violation", VIOLATION_PROPERTIES)):
+            if kind not in (None, k):
+                continue
+            if jset is None:
+                rows = []
+            elif k == "measurement":
+                rows = list(measurement_records(store, jset, status=status))
+            else:
+                rows = list(violation_records(store, jset))
+            geoms = np.array([None if pos is None else shapely.Point(*pos[:2], pos[2] if len(pos) > 2
+                                                                     else np.nan)
+                              for _, pos in rows], dtype=object)
+            wkb = shapely.to_wkb(geoms, output_dimension=3) if len(rows) else np.array([], dtype=object)
+            data, masks = [], []
+            for name in props_names:
+                values = [p.get(name) for p, _ in rows]
+                if name in _GPKG_INT_FIELDS:
+                    mask = np.array([v is None for v in values], dtype=bool)
+                    data.append(np.array([0 if v is None else int(v) for v in values], dtype=np.int64))
+                    masks.append(mask if mask.any() else None)
+                elif name in _GPKG_FLOAT_FIELDS:
+                    data.append(np.array([np.nan if v is None else float(v) for v in values],
+                                         dtype=np.float64))
+                    masks.append(None)  # NaN -> NULL (nan_as_null)
+                else:
+                    data.append(np.array(values, dtype=object))
+                    masks.append(None)
+            layer = GPKG_LAYERS[k]
+            pyogrio.raw.write(
+                str(tmp), wkb, data, list(props_names), field_mask=masks, layer=layer, driver="GPKG",
+                geometry_type="Point Z", crs=wkt, nan_as_null=True,
+                # 1.2: readable by older GDAL / QGIS releases too.
+                dataset_options={"VERSION": "1.2"} if not counts else None,
+                layer_metadata={"rules": rules or "-", "judgement_set": str(jset),
+                                "heights": "WGS 84 ellipsoidal (EPSG:4979)",
+                                "contract": "findings-export.md v1"})
+            counts[layer] = len(rows)
+        os.replace(tmp, path)
+    except Exception as exc:
+        if tmp.exists():
+            tmp.unlink()
+        if isinstance(exc, StoreError):
+            raise
+        raise StoreError(f"{path}: GeoPackage export failed: {exc}") from None
+    return counts

@@ -554,10 +554,11 @@ class FindingsStore:
     # reads -----------------------------------------------------------------
 
     def measurements(self, judgement_set: int | None = None, status=None, span=None,
-                     ground_class=None) -> list[dict]:
+                     ground_class=None, measurement_id=None, frame_ts=None) -> list[dict]:
         """Measurements with their judgement in one set (default: the latest).
 
-        status, span, ground_class: a value or a sequence of values to keep.
+        status, span, ground_class, measurement_id, frame_ts: a value or a
+        sequence of values to keep.
         Each dict: measurement_id, run_id, frame_ts, idx, x, y, z (world, m),
         lon, lat (deg), h (ellipsoidal, m), conductor_id, span_id, chainage_m,
         ground_alt_m, ground_class, clearance_m, observed_depth_m,
@@ -568,7 +569,8 @@ class FindingsStore:
         if jset is None:
             return []
         where, args = ["j.judgement_set = ?"], [jset]
-        for col, value in (("j.status", status), ("m.span_id", span), ("m.ground_class", ground_class)):
+        for col, value in (("j.status", status), ("m.span_id", span), ("m.ground_class", ground_class),
+                           ("m.id", _ints(measurement_id)), ("f.frame_ts", _ints(frame_ts))):
             _filter(where, args, col, value)
         rows = self._db.execute(
             f"SELECT {_MEASUREMENT_COLS} FROM measurements m "
@@ -639,6 +641,61 @@ class FindingsStore:
         with self._write() as db:
             db.execute("INSERT INTO reviews (target_kind, target_id, review, note, reviewed_at) "
                        "VALUES (?, ?, ?, ?, ?)", (kind, str(key), review, note, _utc_now()))
+
+    def review_history(self, kind: str | None = None, target_id=None) -> list[dict]:
+        """Every review recorded (oldest first): id, target_kind, target_id (str),
+        review, note, reviewed_at; optionally of one kind and target."""
+        where, args = [], []
+        if kind is not None:
+            where.append("target_kind = ?")
+            args.append(kind)
+        if target_id is not None:
+            where.append("target_id = ?")
+            args.append(str(target_id))
+        sql = "SELECT id, target_kind, target_id, review, note, reviewed_at FROM reviews"
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        return [dict(r) for r in self._db.execute(sql + " ORDER BY id", args).fetchall()]
+
+    def judgement_history(self, measurement_id: int) -> list[dict]:
+        """How one measurement was judged in every set (by set id): judgement_set,
+        rules_id, source, created_at, threshold_m, margin_m, status, design_clearance_m."""
+        rows = self._db.execute(
+            "SELECT j.judgement_set, s.rules_id, s.source, s.created_at, j.threshold_m, "
+            "j.margin_m, j.status, j.design_clearance_m FROM judgements j "
+            "JOIN judgement_sets s ON s.id = j.judgement_set WHERE j.measurement_id = ? "
+            "ORDER BY j.judgement_set", (int(measurement_id),)).fetchall()
+        return [_floats(dict(r)) for r in rows]
+
+    def has_measurement(self, measurement_id) -> bool:
+        try:
+            key = int(measurement_id)
+        except (TypeError, ValueError):
+            return False
+        return self._db.execute("SELECT 1 FROM measurements WHERE id = ?", (key,)).fetchone() is not None
+
+    def has_track(self, track_id) -> bool:
+        return self._db.execute("SELECT 1 FROM tracks WHERE track_id = ? LIMIT 1",
+                                (str(track_id),)).fetchone() is not None
+
+    def target_kind(self, target_id, kind: str | None = None) -> str:
+        """Which review kind an id names: "violation" (a track id) or
+        "measurement" (a measurement id); StoreError when it names none, or
+        both (then pass ``kind``)."""
+        if kind is not None:
+            if kind not in REVIEW_KINDS:
+                raise StoreError(f"kind '{kind}' is not one of {REVIEW_KINDS}")
+            found = self.has_track(target_id) if kind == "violation" else self.has_measurement(target_id)
+            if not found:
+                raise StoreError(f"{self.path}: no {kind} '{target_id}'")
+            return kind
+        track, meas = self.has_track(target_id), self.has_measurement(target_id)
+        if track and meas:
+            raise StoreError(f"{self.path}: '{target_id}' is both a track id and a measurement id; "
+                             "say which (kind violation or measurement)")
+        if not (track or meas):
+            raise StoreError(f"{self.path}: no violation track or measurement '{target_id}'")
+        return "violation" if track else "measurement"
 
     def _reviews(self, kind: str) -> dict[str, tuple[str, str | None]]:
         rows = self._db.execute("SELECT target_id, review, note FROM reviews WHERE target_kind = ? "
@@ -759,6 +816,14 @@ def _floats(row: dict) -> dict:
 def _with_review(row: dict, review) -> dict:
     row["review"], row["review_note"] = review if review else (None, None)
     return row
+
+
+def _ints(value):
+    if value is None:
+        return None
+    if isinstance(value, (int, np.integer)):
+        return [int(value)]
+    return [int(v) for v in value]
 
 
 def _filter(where: list, args: list, column: str, value) -> None:

@@ -1,43 +1,98 @@
-"""`clearance audit ...`: read a findings store (thin layer over store/export)."""
+"""`clearance audit ...`: read, review, re-judge, export and report a findings
+store (a thin layer over store / export / rejudge / report).
+
+Exit statuses (docs/AUDIT.md): 0 success; 1 only with ``--fail-on`` when
+findings at that level exist; 2 user errors (missing or invalid store, bad
+option, unknown id, missing optional tool), printed as "error: ..." without
+a traceback.
+"""
 from __future__ import annotations
 
 import json
 import math
 import sys
+from pathlib import Path
 
 import click
 
-from ..export import dumps_geojson, export_csv, export_geojson, list_findings
-from ..records import STATUSES, VIOLATION, WARNING
+from ..errors import ClearanceError, StoreError
+from ..export import (dumps_geojson, export_csv, export_geojson, export_gpkg, export_kml,
+                      list_findings)
+from ..records import AREAS, STATUSES, VIOLATION, WARNING
 from ..store import FindingsStore
 
 _DB = click.Path(dir_okay=False)  # existence is checked by the store (exit 2, no file created)
+EXIT_FINDINGS = 1
+FAIL_LEVELS = {VIOLATION: (VIOLATION,), WARNING: (VIOLATION, WARNING)}
+
+_fail_on = click.option(
+    "--fail-on", "fail_on", type=click.Choice(list(FAIL_LEVELS)),
+    help="Exit 1 when a measurement at this level or worse (warning includes violation), "
+         "or a violation track, is in the judgement set (restricted by the filters).")
+_judgement = click.option("--judgement", "judgement_set", type=int,
+                          help="Judgement set id (default: the latest).")
 
 
 @click.group(name="audit")
 def command():
-    """Read findings stores: export, list."""
+    """Read findings stores: list, show, summary, review, rejudge, export, report.
 
+    Exit status: 0 ok; 1 with --fail-on when such findings exist; 2 user error.
+    """
+
+
+def _exit_if(ctx, fail_on, measurements: int, tracks: int) -> None:
+    if fail_on and (measurements or tracks):
+        ctx.exit(EXIT_FINDINGS)
+
+
+def _count_failing(store, fail_on, judgement_set, span=None, ground_class=None) -> tuple[int, int]:
+    if not fail_on:
+        return 0, 0
+    n = len(store.measurements(judgement_set=judgement_set, status=FAIL_LEVELS[fail_on],
+                               span=span, ground_class=ground_class))
+    tracks = [t for t in store.tracks(judgement_set=judgement_set)
+              if (span is None or t["span_id"] in span)
+              and (ground_class is None or t["ground_class"] in ground_class)]
+    return n, len(tracks)
+
+
+# --------------------------------------------------------------------------
+# export
+# --------------------------------------------------------------------------
 
 @command.command("export")
 @click.argument("db", type=_DB)
-@click.option("--format", "fmt", type=click.Choice(["geojson", "csv"]), required=True,
-              help="geojson: one RFC 7946 FeatureCollection; csv: one row per feature.")
+@click.option("--format", "fmt", type=click.Choice(["geojson", "csv", "kml", "gpkg"]), required=True,
+              help="geojson: one RFC 7946 FeatureCollection; csv: one row per feature; kml: Google "
+                   "Earth (clamped to ground); gpkg: GeoPackage for QGIS (needs --out).")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False, writable=True),
               help="Write to FILE instead of standard output.")
 @click.option("--kind", type=click.Choice(["measurement", "violation"]),
               help="Only measurements or only violation tracks (default: both).")
-@click.option("--judgement", "judgement_set", type=int,
-              help="Judgement set id (default: the latest).")
-def export_cmd(db, fmt, out_path, kind, judgement_set):
-    """Export the findings of DB as GeoJSON or CSV (contract: findings-export.md).
+@click.option("--status", "statuses", type=click.Choice(STATUSES), multiple=True,
+              help="Only measurements of this status (repeatable; tracks are always exported).")
+@_judgement
+def export_cmd(db, fmt, out_path, kind, statuses, judgement_set):
+    """Export the findings of DB (contract: findings-export.md).
 
-    Coordinates are longitude, latitude (WGS 84) and ellipsoidal height.
+    Coordinates are longitude, latitude (WGS 84) and ellipsoidal height; KML
+    placemarks are clamped to the ground (see docs/AUDIT.md).
     """
+    status = list(statuses) or None
     with FindingsStore(db, create=False) as store:
-        if fmt == "geojson":
+        if fmt == "gpkg":
+            if not out_path:
+                raise click.UsageError("--format gpkg needs --out FILE (GeoPackage is a binary file)")
+            counts = export_gpkg(store, out_path, kind=kind, judgement_set=judgement_set, status=status)
+            click.echo(", ".join(f"{layer}: {n}" for layer, n in counts.items()) + f" -> {out_path}",
+                       err=True)
+            return
+        if fmt in ("geojson", "kml"):
             # Built fully before the file is opened: an error leaves no half file.
-            text = dumps_geojson(export_geojson(store, kind=kind, judgement_set=judgement_set))
+            text = (dumps_geojson(export_geojson(store, kind=kind, judgement_set=judgement_set,
+                                                 status=status)) if fmt == "geojson"
+                    else export_kml(store, kind=kind, judgement_set=judgement_set, status=status))
             if out_path:
                 with open(out_path, "w", encoding="utf-8") as fh:
                     fh.write(text)
@@ -45,33 +100,45 @@ def export_cmd(db, fmt, out_path, kind, judgement_set):
                 click.echo(text, nl=False)
         elif out_path:
             with open(out_path, "w", encoding="utf-8", newline="") as fh:
-                export_csv(store, fh, kind=kind, judgement_set=judgement_set)
+                export_csv(store, fh, kind=kind, judgement_set=judgement_set, status=status)
         else:
-            export_csv(store, sys.stdout, kind=kind,
-                       judgement_set=judgement_set)
+            export_csv(store, sys.stdout, kind=kind, judgement_set=judgement_set, status=status)
 
+
+# --------------------------------------------------------------------------
+# list, show, summary
+# --------------------------------------------------------------------------
 
 @command.command("list")
 @click.argument("db", type=_DB)
 @click.option("--status", "statuses", type=click.Choice(STATUSES), multiple=True,
               help="Measurement status to list (repeatable; default: violation and warning).")
 @click.option("--all", "all_", is_flag=True, help="List measurements of every status.")
-@click.option("--judgement", "judgement_set", type=int,
-              help="Judgement set id (default: the latest).")
+@click.option("--span", "spans", multiple=True, help="Only this span (repeatable).")
+@click.option("--class", "classes", multiple=True, help="Only this ground class (repeatable).")
+@_judgement
 @click.option("--json", "as_json", is_flag=True, help="One JSON object instead of lines.")
-def list_cmd(db, statuses, all_, judgement_set, as_json):
+@_fail_on
+@click.pass_context
+def list_cmd(ctx, db, statuses, all_, spans, classes, judgement_set, as_json, fail_on):
     """List the findings of DB.
 
     By default: one line per violation track ("track ..."), then one line per
     measurement whose status is violation or warning ("measurement ..."),
     then the number of measurements per status and of tracks per status over
-    the whole judgement set. --status / --all choose other measurements.
+    the whole judgement set. --status / --all choose other measurements;
+    --span / --class filter the tracks and measurements listed.
     """
     chosen = STATUSES if all_ else (statuses or (VIOLATION, WARNING))
+    span, cls = (list(spans) or None), (list(classes) or None)
     with FindingsStore(db, create=False) as store:
-        found = list_findings(store, statuses=chosen, judgement_set=judgement_set)
+        found = list_findings(store, statuses=chosen, judgement_set=judgement_set, span=span,
+                              ground_class=cls)
+        failing = _count_failing(store, fail_on, found["judgement_set"], span, cls) \
+            if found["judgement_set"] is not None else (0, 0)
     if as_json:
         click.echo(json.dumps(found, allow_nan=False, indent=2))
+        _exit_if(ctx, fail_on, *failing)
         return
     if found["judgement_set"] is None:
         click.echo("no findings (no run recorded)")
@@ -93,6 +160,200 @@ def list_cmd(db, statuses, all_, judgement_set, as_json):
     tracks = "  ".join(f"{k} {v}" for k, v in found["track_counts"].items())
     click.echo(f"measurements: {counts}")
     click.echo(f"tracks: {tracks}")
+    _exit_if(ctx, fail_on, *failing)
+
+
+@command.command("show")
+@click.argument("db", type=_DB)
+@click.argument("target_id", metavar="ID")
+@click.option("--kind", type=click.Choice(["measurement", "violation"]),
+              help="What ID names, when it could be both (default: found in the store).")
+@_judgement
+@click.option("--json", "as_json", is_flag=True, help="One JSON object instead of lines.")
+def show_cmd(db, target_id, kind, judgement_set, as_json):
+    """Show one violation track (ID: track id) or measurement (ID: measurement id):
+    its judgement in every set, its evidence frames and measurements, its reviews."""
+    from ..report import describe, jsonable
+
+    with FindingsStore(db, create=False) as store:
+        d = describe(store, target_id, kind=kind, judgement_set=judgement_set)
+    if as_json:
+        click.echo(json.dumps(jsonable(d), allow_nan=False, indent=2))
+        return
+    if d["kind"] == "measurement":
+        m = d["measurement"]
+        click.echo(f"measurement {m['measurement_id']}  run {m['run_id']}  frame {m['frame_ts']}  "
+                   f"point {m['idx']}")
+        click.echo(f"  conductor {_s(m['conductor_id'])}  span {_s(m['span_id'])} @ {_m(m['chainage_m'])}")
+        click.echo(f"  lon {m['lon']:.9f}  lat {m['lat']:.9f}  h {_m(m['h'])} (ellipsoidal)")
+        click.echo(f"  ground {_s(m['ground_class'])} at {_m(m['ground_alt_m'])}  clearance "
+                   f"{_m(m['clearance_m'])}  observed depth {_m(m['observed_depth_m'])}")
+        if d["frame"] and d["frame"]["degraded_reason"]:
+            click.echo(f"  frame degraded: {d['frame']['degraded_reason']}")
+        click.echo("judgements:")
+        for j in d["judgements"]:
+            click.echo(f"  set {j['judgement_set']} ({j['source']}, {j['rules_id']}): {j['status']}  "
+                       f"threshold {_m(j['threshold_m'])}  margin {_m(j['margin_m'])}")
+    else:
+        t = d["track"]
+        click.echo(f"track {t['id']}  {t['status']}  {t['ground_class']}  run {t['run_id']}  "
+                   f"judgement set {d['judgement_set']} (in sets {', '.join(map(str, d['sets']))})")
+        click.echo(f"  span {_s(t['span_id'])} @ {_m(t['chainage_m'])} (extent {_m(t['chainage_lo_m'])}"
+                   f" .. {_m(t['chainage_hi_m'])})  min clearance {_m(t['min_clearance_m'])} < "
+                   f"threshold {_m(t['threshold_m'])}  frames {t['frames']}")
+        click.echo(f"  lon {t['lon']:.9f}  lat {t['lat']:.9f}  h {_m(t['h'])} (ellipsoidal)")
+        click.echo("evidence frames:")
+        for f in d["frames"]:
+            click.echo(f"  frame {f['frame_ts']}  {f['time']}  violating measurements "
+                       f"{f['violations']}  min clearance {_m(f['min_clearance_m'])}")
+        click.echo(f"measurements ({len(d['measurements'])}):")
+        for m in d["measurements"]:
+            click.echo(f"  measurement {m['measurement_id']}  frame {m['frame_ts']}  conductor "
+                       f"{_s(m['conductor_id'])} @ {_m(m['chainage_m'])}  clearance {_m(m['clearance_m'])}")
+    click.echo("reviews:" + ("" if d["reviews"] else " none"))
+    for r in d["reviews"]:
+        click.echo(f"  {r['reviewed_at']}  {r['review']}" + (f"  {r['note']}" if r["note"] else ""))
+
+
+@command.command("summary")
+@click.argument("db", type=_DB)
+@_judgement
+@click.option("--json", "as_json", is_flag=True, help="One JSON object instead of lines.")
+@_fail_on
+@click.pass_context
+def summary_cmd(ctx, db, judgement_set, as_json, fail_on):
+    """Per span: measurements per status, minimum clearance per class, violations."""
+    from ..report import jsonable, span_summary
+
+    with FindingsStore(db, create=False) as store:
+        s = span_summary(store, judgement_set)
+        failing = _count_failing(store, fail_on, s["judgement_set"]) \
+            if s["judgement_set"] is not None else (0, 0)
+    if as_json:
+        click.echo(json.dumps(jsonable(s), allow_nan=False, indent=2))
+        _exit_if(ctx, fail_on, *failing)
+        return
+    if s["judgement_set"] is None:
+        click.echo("no findings (no run recorded)")
+        return
+    click.echo(f"judgement set {s['judgement_set']}: rules {s['rules']}")
+    for e in s["spans"]:
+        counts = "  ".join(f"{k} {v}" for k, v in e["counts"].items())
+        click.echo(f"span {e['span_id']}: measurements {e['measurements']}  {counts}  "
+                   f"tracks {len(e['tracks'])}" + (f" ({', '.join(e['tracks'])})" if e["tracks"] else ""))
+        for cls, v in e["min_clearance"].items():
+            click.echo(f"  {cls}: min clearance {_m(v['clearance_m'])} (threshold {_m(v['threshold_m'])}, "
+                       f"{v['status']}) @ {_m(v['chainage_m'])}  measurement {v['measurement_id']}")
+    _exit_if(ctx, fail_on, *failing)
+
+
+# --------------------------------------------------------------------------
+# review, rejudge
+# --------------------------------------------------------------------------
+
+@command.command("review")
+@click.argument("db", type=_DB)
+@click.argument("target_id", metavar="ID")
+@click.option("--accept", "decision", flag_value="accepted",
+              help="A person confirmed the violation.")
+@click.option("--reject", "decision", flag_value="rejected", help="A false positive.")
+@click.option("--note", help="Why (kept with the review and its time).")
+@click.option("--kind", type=click.Choice(["measurement", "violation"]),
+              help="What ID names, when it could be both (default: found in the store).")
+def review_cmd(db, target_id, decision, note, kind):
+    """Record a review of a violation track (ID: track id) or a measurement
+    (ID: measurement id). Every review is kept with its time; the latest wins."""
+    if decision is None:
+        raise click.UsageError("say --accept or --reject")
+    with FindingsStore(db, create=False) as store:
+        k = store.target_kind(target_id, kind)
+        store.set_review(k, target_id, decision, note)
+        last = store.review_history(k, target_id)[-1]
+    click.echo(f"{k} {target_id}: {last['review']} at {last['reviewed_at']}"
+               + (f" ({last['note']})" if last["note"] else ""))
+
+
+@command.command("rejudge")
+@click.argument("db", type=_DB)
+@click.option("--rules", "rules", required=True, metavar="FILE_OR_ID",
+              help="Rule table: a shipped standard id (gb50545, ...) or a rule file.")
+@click.option("--rule-profile", "--profile", "profile", help="Profile id or file over the table.")
+@click.option("--voltage", "voltage_kv", type=float,
+              help="Nominal voltage, kV (default: the first run manifest's).")
+@click.option("--corridor", "corridor_path", type=click.Path(dir_okay=False),
+              help="Corridor model for the span areas (default: the run manifests' corridor_path).")
+@click.option("--area", type=click.Choice(AREAS), help="One area type for every span instead.")
+@click.option("--base", "base_set", type=int, help="Judgement set to re-judge (default: the latest).")
+@click.option("--confirm-frames", type=int, default=2, show_default=True,
+              help="Frames needed to confirm a rebuilt violation track.")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object instead of lines.")
+@_fail_on
+@click.pass_context
+def rejudge_cmd(ctx, db, rules, profile, voltage_kv, corridor_path, area, base_set, confirm_frames,
+                as_json, fail_on):
+    """Apply another rule table to the stored measurements: writes a new
+    judgement set (tracks rebuilt) and prints what changed."""
+    from ..rejudge import format_result, rejudge
+    from ..report import jsonable
+    from ..rules import load_ruleset
+    from ..tracker import SpanTracker
+
+    with FindingsStore(db, create=False) as store:
+        runs = store.runs()
+        if not runs:
+            raise StoreError(f"{db}: no run recorded, nothing to re-judge")
+        if voltage_kv is None:
+            voltage_kv = store.manifest(runs[0]["id"]).voltage_kv
+        ruleset = load_ruleset(rules, voltage_kv, profile)
+        result = rejudge(store, ruleset, base_set=base_set, corridor_path=corridor_path, area=area,
+                         tracker_factory=lambda: SpanTracker(confirm_frames=confirm_frames))
+        failing = _count_failing(store, fail_on, result.judgement_set)
+    if as_json:
+        click.echo(json.dumps(jsonable(result.to_dict()), allow_nan=False, indent=2))
+    else:
+        click.echo(format_result(result))
+    _exit_if(ctx, fail_on, *failing)
+
+
+# --------------------------------------------------------------------------
+# report
+# --------------------------------------------------------------------------
+
+@command.command("report")
+@click.argument("db", type=_DB)
+@click.option("--out", "out_path", type=click.Path(dir_okay=False, writable=True), required=True,
+              help="The HTML file to write (self-contained: opens offline).")
+@click.option("--pdf", "pdf", is_flag=True,
+              help="Also print it to PDF (same name, .pdf) with headless Chromium.")
+@_judgement
+@click.option("--corridor", "corridor_path", type=click.Path(dir_okay=False),
+              help="Corridor model to draw (default: the run manifest's corridor_path, if found).")
+@click.option("--bin", "bin_m", type=float, default=1.0, show_default=True,
+              help="Coverage bin along the span, m.")
+def report_cmd(db, out_path, pdf, judgement_set, corridor_path, bin_m):
+    """Write the inspection report of DB: flight and rules, violations by severity
+    with evidence, plan view, clearance profiles, coverage and re-fly list,
+    reviews, run manifest."""
+    from ..report import find_chromium, print_pdf, write_report
+
+    if pdf and find_chromium() is None:
+        raise ClearanceError("--pdf needs Chromium (Debian package 'chromium', or set "
+                             "CLEARANCE_CHROMIUM); the HTML report needs nothing")
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        raise ClearanceError("the report needs matplotlib: pip install 'clearance-engine[audit]'") \
+            from None
+    corridor = "auto"
+    if corridor_path:
+        from ..corridor import load_corridor
+        corridor = load_corridor(corridor_path)
+    with FindingsStore(db, create=False) as store:
+        out = write_report(store, out_path, judgement_set=judgement_set, corridor=corridor, bin_m=bin_m)
+    click.echo(f"report -> {out}", err=True)
+    if pdf:
+        pdf_path = print_pdf(out, Path(out).with_suffix(".pdf"))
+        click.echo(f"pdf -> {pdf_path}", err=True)
 
 
 def _s(value) -> str:
