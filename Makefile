@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q --upgrade pip
 	# torch first and pinned: the CPU build lies on this machine's disk.
 	$(BIN)/python -m pip install -q torch==2.13.0
-	$(BIN)/python -m pip install -q -e '.[perception,audit,dev]'
+	$(BIN)/python -m pip install -q -e '.[perception,audit,mavlink,dev]'
 	touch $(STAMP)
 
 demo: $(STAMP)
