@@ -38,10 +38,12 @@ def main(verbose):
 
 
 def _register() -> None:
-    from . import audit, corridor, demo, plugins, rules  # noqa: F401  (each adds its group)
+    # Command modules import cv2/torch only inside their commands.
+    from . import audit, corridor, demo, evaluate, plugins, rules, stereo
 
-    for module in (rules, corridor, audit, plugins, demo):
+    for module in (rules, corridor, audit, plugins, demo, stereo, evaluate):
         main.add_command(module.command)
+    evaluate.command.add_command(stereo.eval_stereo)
 
 
 _register()

@@ -1,0 +1,613 @@
+"""Ground stereo of the lower pair: dense semi-global matching and sparse SIFT.
+
+Dense (:func:`compute_disparity`, backend ``"sgbm"``)
+-----------------------------------------------------
+OpenCV's semi-global block matcher (``MODE_SGBM_3WAY``) on the gray images,
+with the checks that make its output trustworthy and the steps that make it
+complete where the application wants completeness:
+
+* **Borders.** Both images are padded by the disparity range (edge
+  replication) before matching: plain SGBM never evaluates the first
+  ``numDisparities`` columns; padded, those pixels get a disparity (their
+  right-view match may be in the padding, which the left-right check then
+  rejects honestly).
+* **Smoothness** ``P1 = 8 * b^2``, ``P2 = 32 * b^2`` (b = block size; the
+  OpenCV-documented scaling of the penalties with the window area, one
+  channel). Block size from image size: ``min(H, W) / 200`` rounded, made
+  odd (upwards), at least 3: 3 px for a short side under 700 px, 5 px
+  under 1100 px (the 960-px lower camera), 7 px under 1500 px.
+* **Sub-pixel.** SGBM's parabola through the aggregated cost of the best
+  and its two neighbouring disparities (1/16 px resolution).
+* **Uniqueness.** The best cost must beat the second best (outside +-1)
+  by ``uniqueness_ratio`` percent.
+* **Left-right consistency.** A right-view matcher
+  (``cv2.ximgproc.createRightMatcher``) gives the right disparity map; a
+  left pixel is kept when ``|d_L(x) - d_R(x - d_L(x))| <= lr_max_diff_px``.
+* **Speckles.** Connected regions (4-neighbours differing by at most
+  ``speckle_range_px``) smaller than ``speckle_area_frac`` of the image are
+  removed (isolated blobs are mismatches).
+* **Texture.** Pixels whose mean absolute horizontal gradient over the block
+  is below ``min_texture`` (gray levels per pixel) carry no matchable
+  signal and are rejected.
+
+The survivors form the **strict** map: NaN where nothing is reliable (the
+validity mask the onboard pipeline needs). With ``fill_holes=True`` the
+pixels that passed every check but the texture one keep their SGM value
+and the remaining holes are filled along each row (within the ROI) from the
+*background* side: the smaller of the two nearest valid disparities, as a
+hole next to a depth edge is almost always occluded background; then the
+filled pixels are median-smoothed (5x5) to remove streaks. Valid pixels
+keep their values.
+
+Region of interest: ``roi`` (an (H, W) bool mask of the left image) limits
+the work to row strips and column intervals covering the mask (plus the
+disparity range and context margins), matched independently; pixels
+outside the mask are NaN. Cost scales with the covered area.
+
+Sparse (:func:`match_sparse`, backend ``"sift"``)
+--------------------------------------------------
+SIFT keypoints in both images; for each left descriptor the two nearest
+right descriptors, Lowe's ratio test, then the epipolar check on the winner
+(same rectified row within ``max_row_diff_px``, disparity in
+``[0, max_disparity]``) and a mutual nearest-neighbour check. Disparities
+are sub-pixel (keypoint positions).
+"""
+from __future__ import annotations
+
+import inspect
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from clearance_engine.arrays import check_shape
+from clearance_engine.backends import GROUND_RECONSTRUCTOR, BackendSpec
+from clearance_engine.errors import PluginError, ShapeError, closest
+from clearance_engine.hookspecs import hookimpl
+
+_SUBPIX = 16           # OpenCV stores disparities in 1/16 px
+
+
+# -------------------------------------------------------------------------
+# Dense
+# -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DenseResult:
+    """Output of :func:`match_dense`.
+
+    strict: (H, W) float32, px, left-view disparity; NaN = no reliable value.
+    filled: (H, W) float32, px, the strict map with holes filled inside the
+            ROI (None unless filling was asked for); NaN outside the ROI and
+            where a row's run of the ROI holds no valid pixel at all.
+    """
+
+    strict: np.ndarray
+    filled: np.ndarray | None
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(H, W) bool, pixels with a reliable (strict) disparity."""
+        return np.isfinite(self.strict)
+
+
+def default_block_size(shape: tuple[int, ...]) -> int:
+    """Block size, px: ``round(min(H, W) / 200)``, made odd upwards, at least 3."""
+    b = int(round(min(shape[:2]) / 200.0))
+    b = max(3, b)
+    return b if b % 2 else b + 1
+
+
+def num_disparities(max_disparity: float) -> int:
+    """OpenCV's numDisparities covering ``[0, max_disparity]``: a multiple of 16."""
+    return max(16, int(math.ceil((math.floor(max_disparity) + 1) / 16.0)) * 16)
+
+
+def _gray(image: np.ndarray, name: str) -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] == 3:
+        img = cv2.cvtColor(np.ascontiguousarray(img, dtype=np.uint8), cv2.COLOR_BGR2GRAY)
+    elif img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.ndim != 2:
+        raise ShapeError(f"{name}: expected (H, W) or (H, W, 3) image, got shape {img.shape}")
+    if img.dtype != np.uint8:
+        raise ShapeError(f"{name}: expected uint8, got {img.dtype}")
+    return np.ascontiguousarray(img)
+
+
+def _check_pair(left, right, max_disparity):
+    gl, gr = _gray(left, "left"), _gray(right, "right")
+    if gl.shape != gr.shape:
+        raise ShapeError(f"right: shape {gr.shape} does not match left {gl.shape}")
+    if not (math.isfinite(max_disparity) and max_disparity >= 1):
+        raise PluginError(f"ground stereo: max_disparity must be >= 1 px, got {max_disparity}")
+    return gl, gr
+
+
+def _fill_background(strict: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """Fill NaN pixels of ``region`` along rows with the smaller neighbour value.
+
+    Neighbours are the nearest valid pixels left and right in the same run
+    of ``region`` on that row (never across a gap of the ROI); a hole with
+    none stays NaN.
+    """
+    h, w = strict.shape
+    valid = np.isfinite(strict) & region
+    holes = region & ~valid
+    out = np.where(valid, strict, np.nan).astype(np.float32)
+    if not holes.any():
+        return out
+    cols = np.arange(w, dtype=np.int32)[None, :]
+    left_idx = np.maximum.accumulate(np.where(valid, cols, np.int32(-1)), axis=1)
+    right_idx = np.minimum.accumulate(np.where(valid, cols, np.int32(w))[:, ::-1], axis=1)[:, ::-1]
+    hy, hx = np.nonzero(holes)                  # work on the holes only
+    li, ri = left_idx[hy, hx], right_idx[hy, hx]
+    left_ok, right_ok = li >= 0, ri < w
+    li, ri = np.clip(li, 0, w - 1), np.clip(ri, 0, w - 1)
+    if not region.all():
+        # Outside-ROI pixels are barriers: a neighbour beyond one is void.
+        gaps = np.cumsum(~region, axis=1, dtype=np.int32)
+        here = gaps[hy, hx]
+        left_ok &= gaps[hy, li] == here
+        right_ok &= gaps[hy, ri] == here
+    lv = np.where(left_ok, strict[hy, li], np.inf)
+    rv = np.where(right_ok, strict[hy, ri], np.inf)
+    fill = np.fmin(lv, rv)
+    fill[~np.isfinite(fill)] = np.nan
+    out[hy, hx] = fill
+    # 5x5 median over the filled pixels whose neighbourhood is all known:
+    # removes the row-to-row streaks of the scanline fill.
+    known = np.isfinite(out)
+    if known.any():
+        med = cv2.medianBlur(np.where(known, out, 0).astype(np.float32), 5)
+        full = cv2.boxFilter(known.astype(np.float32), -1, (5, 5), normalize=False,
+                             borderType=cv2.BORDER_CONSTANT) > 24.5
+        smooth = holes & known & full
+        out[smooth] = med[smooth]
+    return out
+
+
+@dataclass(frozen=True)
+class _Params:
+    n_disp: int
+    block: int
+    uniqueness: int
+    lr_max_diff_px: float
+    speckle_area_frac: float
+    speckle_range_px: float
+    min_texture: float
+
+
+def _match_crop(gl: np.ndarray, gr: np.ndarray, p: _Params, pad_left: int, pad_right: int,
+                speckle_area: int) -> tuple[np.ndarray, np.ndarray]:
+    """Checked float32 disparity of one (crop of a) gray pair, and texture_ok.
+
+    The disparity passed uniqueness, speckle and left-right checks (NaN
+    otherwise); ``texture_ok`` (bool) marks pixels with enough texture.
+
+    ``pad_left`` / ``pad_right`` columns of edge replication stand in for the
+    context missing beyond the image border; they are cut off again.
+    """
+    h, w = gl.shape
+    pad = pad_left
+    lp = cv2.copyMakeBorder(gl, 0, 0, pad_left, pad_right, cv2.BORDER_REPLICATE)
+    rp = cv2.copyMakeBorder(gr, 0, 0, pad_left, pad_right, cv2.BORDER_REPLICATE)
+    b2 = p.block * p.block
+    left_matcher = cv2.StereoSGBM_create(
+        minDisparity=0, numDisparities=p.n_disp, blockSize=p.block, P1=8 * b2, P2=32 * b2,
+        disp12MaxDiff=-1, uniquenessRatio=p.uniqueness, speckleWindowSize=0, speckleRange=0,
+        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    right_matcher = cv2.ximgproc.createRightMatcher(left_matcher)
+    dl16 = left_matcher.compute(lp, rp)
+    dr16 = right_matcher.compute(rp, lp)       # negative disparities of the right view
+
+    if speckle_area > 0:
+        cv2.filterSpeckles(dl16, -_SUBPIX, speckle_area, int(round(p.speckle_range_px * _SUBPIX)))
+    dl = dl16[:, pad:pad + w].astype(np.float32) / _SUBPIX
+    dl[dl16[:, pad:pad + w] < 0] = np.nan
+    dr = -dr16.astype(np.float32) / _SUBPIX
+    dr[(dr16 > 0) | (dr16 <= -p.n_disp * _SUBPIX)] = np.nan
+
+    # Left-right consistency, looked up at the rounded right-view column.
+    ok = np.isfinite(dl)
+    xr = np.round(np.arange(w)[None, :] + pad - np.where(ok, dl, 0.0)).astype(int)
+    xr = np.clip(xr, 0, dr.shape[1] - 1)
+    back = dr[np.arange(h)[:, None], xr]
+    ok &= np.abs(back - dl) <= p.lr_max_diff_px
+
+    texture_ok = np.ones((h, w), bool)
+    if p.min_texture > 0:
+        gx = np.abs(cv2.Sobel(gl, cv2.CV_32F, 1, 0, ksize=3)) / 8.0   # gray levels / px
+        texture_ok = cv2.blur(gx, (p.block, p.block)) >= p.min_texture
+    return np.where(ok, dl, np.nan).astype(np.float32), texture_ok
+
+
+def _intervals(cols: np.ndarray, gap: int) -> list[tuple[int, int]]:
+    """[start, stop) runs of True in ``cols``, runs closer than ``gap`` merged."""
+    idx = np.flatnonzero(cols)
+    if idx.size == 0:
+        return []
+    breaks = np.flatnonzero(np.diff(idx) > gap)
+    starts = np.r_[idx[0], idx[breaks + 1]]
+    stops = np.r_[idx[breaks], idx[-1]] + 1
+    return list(zip(starts.tolist(), stops.tolist()))
+
+
+def match_dense(left: np.ndarray, right: np.ndarray, *, max_disparity: float,
+                roi: np.ndarray | None = None, fill_holes: bool = False,
+                block_size: int | None = None, uniqueness_ratio: int = 10,
+                lr_max_diff_px: float = 1.0, speckle_area_frac: float = 5e-4,
+                speckle_range_px: float = 2.0, min_texture: float = 0.2,
+                strip_rows: int | None = None) -> DenseResult:
+    """Dense left-view disparity, strict and (optionally) hole-filled.
+
+    :param left: (H, W, 3) uint8 BGR or (H, W) uint8 gray, rectified left.
+    :param right: same shape and dtype, rectified right.
+    :param max_disparity: float, px, largest disparity searched (>= 1);
+        rounded up to OpenCV's multiple of 16 levels.
+    :param roi: (H, W) bool or None; only these left pixels are matched.
+    :param fill_holes: also return the filled map (see module docstring).
+    :param block_size: odd int, px, or None for :func:`default_block_size`.
+    :param uniqueness_ratio: int, percent margin of the best cost.
+    :param lr_max_diff_px: float, px, left-right consistency tolerance.
+    :param speckle_area_frac: float, blobs below this share of the image
+        area are removed (0 disables).
+    :param speckle_range_px: float, px, disparity step inside one blob.
+    :param min_texture: float, gray levels / px, minimum mean |d/dx| over the
+        block (0 disables).
+    :param strip_rows: int or None, row strip height for ROI matching.
+    :returns: DenseResult with float32 (H, W) maps, NaN = none.
+    """
+    gl, gr = _check_pair(left, right, max_disparity)
+    h, w = gl.shape
+    block = default_block_size(gl.shape) if block_size is None else int(block_size)
+    if block < 1 or block % 2 == 0:
+        raise PluginError(f"ground stereo: block_size must be odd and >= 1, got {block}")
+    p = _Params(num_disparities(max_disparity), block, int(uniqueness_ratio),
+                float(lr_max_diff_px), float(speckle_area_frac), float(speckle_range_px),
+                float(min_texture))
+
+    speckle_area = int(round(p.speckle_area_frac * h * w)) if p.speckle_area_frac > 0 else 0
+    if speckle_area:
+        speckle_area = max(16, speckle_area)
+    # Context each side: the disparity range (a left pixel's match lies up to
+    # n_disp to its left, a right pixel's up to n_disp to its right) plus
+    # room for windows and SGM paths; padding only where the image ends.
+    col_margin = 2 * block + 16
+    ctx = p.n_disp + col_margin
+    if roi is None:
+        region = np.ones((h, w), bool)
+        checked, texture_ok = _match_crop(gl, gr, p, ctx, ctx, speckle_area)
+    else:
+        region = check_shape(roi, [h, w], "roi", dtype=bool)
+        checked = np.full((h, w), np.nan, np.float32)
+        texture_ok = np.zeros((h, w), bool)
+        row_margin = block + 8
+        step = int(strip_rows) if strip_rows else max(64, h // 8)
+        for y0 in range(0, h, step):
+            y1 = min(h, y0 + step)
+            cols = region[y0:y1].any(axis=0)
+            ya, yb = max(0, y0 - row_margin), min(h, y1 + row_margin)
+            for x0, x1 in _intervals(cols, gap=2 * ctx):
+                xa, xb = max(0, x0 - ctx), min(w, x1 + ctx)
+                crop, tex = _match_crop(gl[ya:yb, xa:xb], gr[ya:yb, xa:xb], p,
+                                        ctx - (x0 - xa), ctx - (xb - x1), speckle_area)
+                inner = (slice(y0 - ya, y1 - ya), slice(x0 - xa, x1 - xa))
+                checked[y0:y1, x0:x1] = crop[inner]
+                texture_ok[y0:y1, x0:x1] = tex[inner]
+        checked[~region] = np.nan
+    strict = np.where(texture_ok, checked, np.nan).astype(np.float32)
+    filled = None
+    if fill_holes:
+        # Seeds: every checked value; SGM's propagation into weakly textured
+        # areas beats a scanline fill there, it is only too weak to be strict.
+        filled = _fill_background(checked, region)
+        filled[~region] = np.nan
+        filled = filled.astype(np.float32)
+    return DenseResult(strict, filled)
+
+
+def compute_disparity(left: np.ndarray, right: np.ndarray, *, max_disparity: float,
+                      roi: np.ndarray | None = None, fill_holes: bool = False,
+                      **options) -> np.ndarray:
+    """Dense left-view disparity of a rectified pair.
+
+    :param left: (H, W, 3) uint8 BGR or (H, W) uint8, rectified left image.
+    :param right: same shape, rectified right image.
+    :param max_disparity: float, px, largest disparity searched.
+    :param roi: (H, W) bool or None: match only these left pixels.
+    :param fill_holes: False (strict: NaN where unreliable) or True (holes
+        inside the ROI filled from the background side).
+    :param options: further keyword arguments of :func:`match_dense`.
+    :returns: (H, W) float32, px, ``x_right = x_left - d``; NaN = none.
+    """
+    res = match_dense(left, right, max_disparity=max_disparity, roi=roi,
+                      fill_holes=fill_holes, **options)
+    return res.filled if fill_holes else res.strict
+
+
+def plumb_line_roi(shape: tuple[int, ...], points_cam: np.ndarray, down_cam: np.ndarray,
+                   calibration, *, drop_m: float = 60.0, half_width_px: int = 24,
+                   samples: int = 32, min_depth_m: float = 0.5) -> np.ndarray:
+    """Bands around the image of the plumb lines below conductor points.
+
+    Each point ``p`` is followed down ``p + t * down_cam``, ``t`` in
+    ``[0, drop_m]``; the projected polyline (pinhole of ``calibration``)
+    is drawn ``2 * half_width_px + 1`` px wide. Where the ground lies on
+    that line is exactly what the judge asks for, so matching only there is
+    enough.
+
+    :param shape: (H, W[, 3]) of the (left) image.
+    :param points_cam: (N, 3) float64, m, conductor points in this camera's
+        frame (x right, y down, z forward); NaN rows are skipped.
+    :param down_cam: (3,) float64, the gravity direction in the same frame
+        (from the pose; normalised here).
+    :param calibration: StereoCalibration (focal_px, cx_px, cy_px).
+    :param drop_m: float, m, how far below each point to follow the line.
+    :param half_width_px: int, px, band half width (pose and line errors).
+    :param samples: int, points per plumb line (curved by perspective only
+        in spacing: the polyline is exact for a pinhole).
+    :param min_depth_m: float, m, parts closer than this (or behind) are cut.
+    :returns: (H, W) bool ROI of the left image.
+    """
+    h, w = int(shape[0]), int(shape[1])
+    pts = check_shape(points_cam, ["N", 3], "points_cam")
+    down = check_shape(down_cam, [3], "down_cam")
+    norm = float(np.linalg.norm(down))
+    if not (norm > 0 and np.isfinite(norm)):
+        raise PluginError(f"plumb_line_roi: down_cam must be a finite non-zero vector, got {down}")
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    mask = np.zeros((h, w), np.uint8)
+    if len(pts) == 0:
+        return mask.astype(bool)
+    t = np.linspace(0.0, float(drop_m), int(samples))
+    line = pts[:, None, :] + t[None, :, None] * (down / norm)[None, None, :]   # (N, S, 3)
+    z = line[..., 2]
+    f, cx, cy = float(calibration.focal_px), float(calibration.cx_px), float(calibration.cy_px)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = np.stack([f * line[..., 0] / z + cx, f * line[..., 1] / z + cy], axis=-1)
+    front = z > min_depth_m
+    far = 4.0 * max(h, w)          # keep cv2's integer coordinates in range
+    polys = []
+    for k in range(len(pts)):
+        seg = uv[k][front[k]]
+        if len(seg) >= 2:
+            polys.append(np.round(np.clip(seg, -far, far)).astype(np.int32))
+        elif len(seg) == 1:
+            polys.append(np.repeat(np.round(np.clip(seg, -far, far)).astype(np.int32), 2, axis=0))
+    cv2.polylines(mask, polys, False, 1, thickness=2 * int(half_width_px) + 1)
+    return mask.astype(bool)
+
+
+# -------------------------------------------------------------------------
+# Sparse
+# -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SparseMatches:
+    """Sparse left-right matches of a rectified pair.
+
+    points_left_px: (N, 2) float64, px, (x, y) of the left keypoints.
+    disparity_px:   (N,) float64, px, ``x_left - x_right`` (>= 0).
+    row_diff_px:    (N,) float64, px, ``y_right - y_left`` (epipolar residual).
+    """
+
+    points_left_px: np.ndarray
+    disparity_px: np.ndarray
+    row_diff_px: np.ndarray
+
+    def to_image(self, shape: tuple[int, int]) -> np.ndarray:
+        """(H, W) float32 disparity, NaN except at the rounded keypoints."""
+        out = np.full(shape[:2], np.nan, np.float32)
+        xy = np.round(self.points_left_px).astype(int)
+        ok = (xy[:, 0] >= 0) & (xy[:, 0] < shape[1]) & (xy[:, 1] >= 0) & (xy[:, 1] < shape[0])
+        out[xy[ok, 1], xy[ok, 0]] = self.disparity_px[ok]
+        return out
+
+
+def _right_view_mask(mask_left: np.ndarray, reach_px: int) -> np.ndarray:
+    """Right-image columns a left mask can match: x - d for d in [0, reach_px].
+
+    :param mask_left: (H, W) uint8 (0 / 255).
+    :returns: (H, W) uint8, the mask spread ``reach_px`` columns to the left.
+    """
+    # dilate: dst(x) = max src(x + i - anchor), i in [0, reach]; anchor 0
+    # makes dst(x) = max src(x .. x + reach).
+    return cv2.dilate(mask_left, np.ones((1, reach_px + 1), np.uint8), anchor=(0, 0),
+                      borderType=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def match_sparse(left: np.ndarray, right: np.ndarray, *, max_disparity: float,
+                 roi: np.ndarray | None = None, ratio: float = 0.75,
+                 max_row_diff_px: float = 1.0, max_features: int = 4000,
+                 mutual: bool = True) -> SparseMatches:
+    """SIFT matches along epipolar rows (see module docstring).
+
+    :param left: (H, W, 3) uint8 BGR or (H, W) uint8, rectified left.
+    :param right: same shape, rectified right.
+    :param max_disparity: float, px, largest accepted disparity.
+    :param roi: (H, W) bool or None, left pixels where keypoints may lie.
+    :param ratio: Lowe's ratio (best / second best descriptor distance).
+    :param max_row_diff_px: float, px, epipolar tolerance.
+    :param max_features: int, keypoints per image (strongest kept).
+    :param mutual: also require the left point to be the right point's best.
+    :returns: SparseMatches (possibly empty).
+    """
+    gl, gr = _check_pair(left, right, max_disparity)
+    h, w = gl.shape
+    mask_l = mask_r = None
+    if roi is not None:
+        region = check_shape(roi, [h, w], "roi", dtype=bool)
+        mask_l = region.astype(np.uint8) * 255
+        mask_r = _right_view_mask(mask_l, int(math.ceil(max_disparity)) + 1)
+    sift = cv2.SIFT_create(nfeatures=int(max_features))
+    kl, dl = sift.detectAndCompute(gl, mask_l)
+    kr, dr = sift.detectAndCompute(gr, mask_r)
+    empty = SparseMatches(np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+    if dl is None or dr is None or len(kl) == 0 or len(kr) < 2:
+        return empty
+    pl = np.array([k.pt for k in kl], np.float64)
+    pr = np.array([k.pt for k in kr], np.float64)
+    # Lowe's test over ALL right descriptors (a match must be distinctive in
+    # the whole image, not just among the few on its row), then the
+    # epipolar / range check on the winner.
+    bf = cv2.BFMatcher(cv2.NORM_L2)
+    knn = bf.knnMatch(dl, dr, k=2)
+    pairs = np.array([(m[0].queryIdx, m[0].trainIdx, m[0].distance, m[1].distance)
+                      for m in knn if len(m) == 2], np.float64).reshape(-1, 4)
+    i, j = pairs[:, 0].astype(int), pairs[:, 1].astype(int)
+    keep = pairs[:, 2] < ratio * pairs[:, 3]
+    if mutual:
+        back = np.full(len(pr), -1)
+        for m in bf.match(dr, dl):
+            back[m.queryIdx] = m.trainIdx
+        keep &= back[j] == i
+    disp = pl[i, 0] - pr[j, 0]
+    dy = pr[j, 1] - pl[i, 1]
+    keep &= (np.abs(dy) <= max_row_diff_px) & (disp >= 0) & (disp <= max_disparity)
+    return SparseMatches(pl[i[keep]], disp[keep], dy[keep])
+
+
+def estimate_max_disparity(left: np.ndarray, right: np.ndarray, *, upper_px: float | None = None,
+                           percentile: float = 99.0, margin: float = 1.2) -> float:
+    """A search range from sparse SIFT matches: a high percentile x margin, px.
+
+    :param left, right: rectified pair as in :func:`match_sparse`.
+    :param upper_px: float or None, largest range considered (default: a
+        quarter of the image width).
+    :returns: float, px, at least 16; ``upper_px`` when there are too few
+        matches (fewer than 8) to tell.
+    """
+    w = np.asarray(left).shape[1]
+    upper = float(upper_px) if upper_px is not None else max(16.0, w / 4.0)
+    m = match_sparse(left, right, max_disparity=upper)
+    if len(m.disparity_px) < 8:
+        return upper
+    return float(min(upper, max(16.0, margin * np.percentile(m.disparity_px, percentile))))
+
+
+# -------------------------------------------------------------------------
+# Backends
+# -------------------------------------------------------------------------
+
+
+def _max_disparity(calibration, max_disparity, min_depth_m) -> float:
+    if min_depth_m is not None:
+        return float(calibration.focal_px) * float(calibration.baseline_m) / float(min_depth_m)
+    return float(max_disparity)
+
+
+def _triangulate(x_px, y_px, d_px, calibration) -> np.ndarray:
+    """(N, 3) float64 left-camera points, m, from pixel (x, y) and disparity."""
+    f, b = float(calibration.focal_px), float(calibration.baseline_m)
+    z = f * b / d_px
+    return np.column_stack([(x_px - float(calibration.cx_px)) * z / f,
+                            (y_px - float(calibration.cy_px)) * z / f, z]).astype(np.float64)
+
+
+def _check_options(options: dict, func, backend: str) -> dict:
+    """Unknown option names fail at creation, naming the closest valid one."""
+    valid = [k for k in inspect.signature(func).parameters
+             if k not in ("left", "right", "max_disparity", "roi", "fill_holes")]
+    for key in options:
+        if key not in valid:
+            hint = closest(key, valid)
+            raise PluginError(f"{backend} ground reconstructor: unknown option '{key}'"
+                              + (f" (did you mean '{hint}'?)" if hint else ""))
+    return dict(options)
+
+
+def _check_classes(classes_left, shape) -> np.ndarray:
+    return check_shape(classes_left, list(shape[:2]), "classes_left", dtype=np.uint8)
+
+
+class SgbmGroundReconstructor:
+    """Dense ground points from :func:`match_dense` (strict pixels only).
+
+    max_disparity:  float, px, search range (ignored when min_depth_m is set).
+    min_depth_m:    float, m, or None: range = focal_px * baseline_m / min_depth_m.
+    stride_px:      int, >= 1, keep every stride-th pixel in x and y (the
+                    judge does not need every pixel).
+    options:        keyword arguments of :func:`match_dense` (block_size,
+                    uniqueness_ratio, lr_max_diff_px, min_texture, ...);
+                    fill_holes is refused (points must be measured).
+    """
+
+    def __init__(self, max_disparity: float = 64.0, min_depth_m: float | None = None,
+                 stride_px: int = 1, **options):
+        if "fill_holes" in options:
+            raise PluginError("sgbm ground reconstructor: fill_holes is not allowed "
+                              "(filled pixels are not measurements)")
+        if int(stride_px) < 1:
+            raise PluginError(f"sgbm ground reconstructor: stride_px must be >= 1, got {stride_px}")
+        if min_depth_m is not None and not min_depth_m > 0:
+            raise PluginError(f"sgbm ground reconstructor: min_depth_m must be > 0, got {min_depth_m}")
+        self.max_disparity, self.min_depth_m = float(max_disparity), min_depth_m
+        self.stride_px, self.options = int(stride_px), _check_options(options, match_dense, "sgbm")
+
+    def disparity(self, image_left, image_right, calibration, roi=None) -> np.ndarray:
+        """(H, W) float32 strict disparity, px (NaN = none)."""
+        md = _max_disparity(calibration, self.max_disparity, self.min_depth_m)
+        return match_dense(image_left, image_right, max_disparity=md, roi=roi,
+                           fill_holes=False, **self.options).strict
+
+    def reconstruct(self, image_left, image_right, classes_left, calibration,
+                    roi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """See :class:`clearance_engine.backends.GroundReconstructor`.
+
+        :param roi: (H, W) bool or None, left pixels to match (e.g. bands
+            around projected conductor plumb lines).
+        :returns: (M, 3) float64 points_cam, m, and (M,) uint8 classes.
+        """
+        classes = _check_classes(classes_left, np.asarray(image_left).shape)
+        disp = self.disparity(image_left, image_right, calibration, roi)
+        s = self.stride_px
+        sub = np.zeros(disp.shape, bool)
+        sub[::s, ::s] = True
+        ys, xs = np.nonzero(sub & np.isfinite(disp) & (disp > 0))
+        pts = _triangulate(xs.astype(np.float64), ys.astype(np.float64),
+                           disp[ys, xs].astype(np.float64), calibration)
+        return pts, classes[ys, xs]
+
+
+class SiftGroundReconstructor:
+    """Sparse ground points from :func:`match_sparse`.
+
+    max_disparity, min_depth_m: as :class:`SgbmGroundReconstructor`.
+    options: keyword arguments of :func:`match_sparse` (ratio,
+             max_row_diff_px, max_features, mutual).
+    """
+
+    def __init__(self, max_disparity: float = 64.0, min_depth_m: float | None = None, **options):
+        if min_depth_m is not None and not min_depth_m > 0:
+            raise PluginError(f"sift ground reconstructor: min_depth_m must be > 0, got {min_depth_m}")
+        self.max_disparity, self.min_depth_m = float(max_disparity), min_depth_m
+        self.options = _check_options(options, match_sparse, "sift")
+
+    def reconstruct(self, image_left, image_right, classes_left, calibration,
+                    roi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """See :class:`clearance_engine.backends.GroundReconstructor`."""
+        shape = np.asarray(image_left).shape
+        classes = _check_classes(classes_left, shape)
+        md = _max_disparity(calibration, self.max_disparity, self.min_depth_m)
+        m = match_sparse(image_left, image_right, max_disparity=md, roi=roi, **self.options)
+        ok = m.disparity_px > 0
+        xy, d = m.points_left_px[ok], m.disparity_px[ok]
+        pts = _triangulate(xy[:, 0], xy[:, 1], d, calibration)
+        xi = np.clip(np.round(xy[:, 0]).astype(int), 0, shape[1] - 1)
+        yi = np.clip(np.round(xy[:, 1]).astype(int), 0, shape[0] - 1)
+        return pts, classes[yi, xi]
+
+
+@hookimpl
+def clearance_register_ground_reconstructors() -> list[BackendSpec]:
+    return [
+        BackendSpec(GROUND_RECONSTRUCTOR, "sgbm", SgbmGroundReconstructor,
+                    "dense semi-global matching, left-right/uniqueness/texture checked, ROI-restricted"),
+        BackendSpec(GROUND_RECONSTRUCTOR, "sift", SiftGroundReconstructor,
+                    "sparse SIFT matches, ratio test and epipolar (same-row) check", priority=-1),
+    ]
