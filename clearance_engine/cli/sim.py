@@ -1,0 +1,54 @@
+"""``clearance sim``: synthetic dual-stereo flights with exact ground truth.
+
+Thin wrapper over ``clearance_engine.fixtures.sim.write_flight``; the fixtures
+(numpy/OpenCV renderer) are imported only when a command runs, so the core CLI
+never pulls in cv2.
+"""
+from __future__ import annotations
+
+import click
+
+# Mirrors fixtures.world.SCENES / fixtures.sim.PROFILES (tests check they agree);
+# spelled out here so `--help` works without importing the renderer.
+SCENES = ("farmland", "village", "riverhill")
+PROFILES = ("published", "survey")
+
+
+@click.group("sim")
+def command():
+    """Synthetic corridor flights (recording-format v1 folders)."""
+
+
+@command.command("flight")
+@click.option("--scene", required=True, type=click.Choice(SCENES), help="Scene of the synthetic world.")
+@click.option("--seed", default=0, show_default=True, type=int, help="Heights and placements vary with it.")
+@click.option("--profile", default="published", show_default=True, type=click.Choice(PROFILES),
+              help="published: the rig as published (blind band); survey: lower pair 45 deg down, UAV above.")
+@click.option("--keyframes", default=6, show_default=True, type=click.IntRange(1, 500),
+              help="Hover points ~4 m apart along the line.")
+@click.option("--frames-per-keyframe", default=2, show_default=True, type=click.IntRange(1, 4),
+              help="Frame sets recorded at each hover.")
+@click.option("--scale", default=1.0, show_default=True, type=click.FloatRange(0.05, 1.0),
+              help="Image scale of the 1280x960 cameras (intrinsics scale with it).")
+@click.option("--masks/--no-masks", default=True, show_default=True,
+              help="Also write groundtruth/masks and groundtruth/classes.")
+@click.option("--upper-pitch-deg", type=float, help="Override the profile's upper pair pitch (+ up).")
+@click.option("--upper-roll-deg", type=float, help="Override the upper pair's baseline roll.")
+@click.option("--lower-pitch-deg", type=float, help="Override the lower pair pitch (- down).")
+@click.option("--lower-roll-deg", type=float, help="Override the lower pair's baseline roll.")
+@click.option("--force", is_flag=True, help="Write into a non-empty output folder.")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Flight folder to write.")
+def flight(scene, seed, profile, keyframes, frames_per_keyframe, scale, masks, upper_pitch_deg, upper_roll_deg,
+           lower_pitch_deg, lower_roll_deg, force, out_dir):
+    """Render and write one flight folder with ground truth."""
+    from clearance_engine.fixtures.sim import rig_spec, write_flight
+
+    rig = rig_spec(profile, upper_pitch_deg=upper_pitch_deg, upper_roll_deg=upper_roll_deg,
+                   lower_pitch_deg=lower_pitch_deg, lower_roll_deg=lower_roll_deg)
+    res = write_flight(out_dir, scene, seed=seed, profile=profile, keyframes=keyframes,
+                       frames_per_keyframe=frames_per_keyframe, scale=scale, masks=masks, overwrite=force, rig=rig)
+    w, h = res.rig.cameras[0].resolution
+    click.echo(f"wrote {res.path}: scene {scene} seed {seed}, profile {profile}, {len(res.keyframes)} key frames, "
+               f"{res.images_written} images {w}x{h} in {res.timings_s['total_s']:.1f} s")
+    if res.world.violating:
+        click.echo(f"violating (rs2022-220kv): {', '.join(res.world.violating)}")
