@@ -77,6 +77,22 @@ class SpanTracker:
         """Every track so far, in creation order."""
         return list(self._tracks)
 
+    def restore(self, tracks: list[Track]) -> None:
+        """Resume after a restart from tracks read back from the store
+        (``FindingsStore.load_tracks``): their frames count as seen and new
+        ids continue their numbering. Only before the first update."""
+        if self._tracks or self._frames_seen:
+            raise ClearanceError("SpanTracker.restore: the tracker has already been updated")
+        for t in tracks:
+            self._tracks.append(t)
+            self._frames_seen.update(int(ts) for ts in (t.frame_ts_seen or ()))
+            key = (t.span_id, t.ground_class)
+            try:
+                n = int(str(t.id).rsplit(":", 1)[1])
+            except (IndexError, ValueError):
+                n = 0
+            self._counters[key] = max(self._counters.get(key, 0), n)
+
     def update(self, judgement: FrameJudgement) -> TrackerUpdate:
         """Fold one frame's violations into the tracks.
 

@@ -39,11 +39,12 @@ def main(verbose):
 
 def _register() -> None:
     # Command modules import cv2/torch only inside their commands.
-    from . import audit, corridor, demo, evaluate, plugins, rules, sim, stereo
+    from . import audit, corridor, demo, evaluate, onboard, plugins, rules, sim, stereo
 
-    for module in (rules, corridor, audit, plugins, demo, sim, stereo, evaluate):
+    for module in (rules, corridor, audit, plugins, demo, sim, stereo, onboard, evaluate):
         main.add_command(module.command)
     evaluate.command.add_command(stereo.eval_stereo)
+    evaluate.command.add_command(onboard.eval_flight)
 
 
 _register()

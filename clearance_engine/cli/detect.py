@@ -1,0 +1,83 @@
+"""`clearance detect` and `clearance eval detection` (thin layers; cv2 and the
+plugins are imported inside the commands, the core never imports cv2)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ..errors import ClearanceError
+
+
+def _resolve(backend: str):
+    """The named line detector, resolved through the plugin registry once.
+
+    While no loaded plugin registers a line detector at all, the default
+    plugin module is asked directly (the same BackendSpec).
+    """
+    from ..pluginmanager import build_registry
+
+    registry = build_registry()
+    if registry.names("line_detector"):
+        return registry.create("line_detector", backend)
+    from clearance_engine.plugins import line_detection
+
+    for spec in line_detection.clearance_register_line_detectors():
+        if spec.name == backend:
+            return spec.factory()
+    raise ClearanceError(f"unknown line_detector backend {backend!r}; available: classical")
+
+
+def detect_folder(images: Path, out: Path, backend: str = "classical") -> list[Path]:
+    """Write ``<stem>.png`` 8-bit probability maps (0-255, input size) for
+    every image of ``images`` into ``out``; returns the written paths."""
+    import cv2
+    import numpy as np
+
+    from clearance_engine.plugins.line_eval import list_images, read_image
+
+    images, out = Path(images), Path(out)
+    if not images.is_dir():
+        raise ClearanceError(f"{images}: not a folder")
+    paths = list_images(images)
+    if not paths:
+        raise ClearanceError(f"{images}: no images")
+    det = _resolve(backend)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for p in paths:
+        prob, _ = det.detect(read_image(p))
+        png = np.clip(np.rint(np.asarray(prob, np.float64) * 255), 0, 255).astype(np.uint8)
+        dst = out / f"{p.stem}.png"
+        if not cv2.imwrite(str(dst), png):
+            raise ClearanceError(f"{dst}: cannot write")
+        written.append(dst)
+    return written
+
+
+@click.command(name="detect")
+@click.option("--images", "images", required=True, type=click.Path(path_type=Path),
+              help="Folder of photos (jpg, png, ...).")
+@click.option("--out", "out", required=True, type=click.Path(path_type=Path),
+              help="Folder for <name>.png probability maps (8-bit, 0-255).")
+@click.option("--backend", default="classical", show_default=True, help="Line detector backend.")
+def command(images: Path, out: Path, backend: str) -> None:
+    """Detect power lines in every photo of a folder."""
+    written = detect_folder(images, out, backend)
+    click.echo(f"wrote {len(written)} probability maps to {out}")
+
+
+@click.command(name="detection")
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option("--nthresh", default=99, show_default=True, help="Thresholds of the BSDS sweep.")
+@click.option("--limit", type=int, default=None, help="Only the first N images of each subset.")
+@click.option("--extra", is_flag=True,
+              help="Also score our 1-px centrelines (ours-centre) and a soft Canny (canny-soft).")
+def eval_detection(dataset: Path, nthresh: int, limit: int | None, extra: bool) -> None:
+    """Score power line detection on DATASET (PLDU/ and PLDM/, or images/ + masks/)
+    against Canny and LSD baselines: ODS-F, OIS-F, MaxF, MAE, S-measure."""
+    from clearance_engine.plugins import line_eval
+
+    methods = ["ours", "canny", "lsd"] + (["ours-centre", "canny-soft"] if extra else [])
+    results = line_eval.evaluate(dataset, methods, nthresh=nthresh, limit=limit)
+    click.echo(line_eval.format_table(results))

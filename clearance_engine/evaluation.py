@@ -1,0 +1,153 @@
+"""``clearance eval flight``: a run's findings against a synthetic flight's ground truth.
+
+Reads ``groundtruth/conductors.csv`` and ``groundtruth/obstacles.csv``
+(../shared/docs/recording-format.md) and the findings store, and reports:
+per-measurement clearance error over measurements with a clearance (MAE,
+95th percentile, bias), the share of measurements lying on a true conductor,
+violating obstacles found as violation tracks (within 2 m in plan), false
+violation tracks, and false `safe` judgements (the worst bug).
+"""
+from __future__ import annotations
+
+import csv
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import RecordingError
+from .geo import LocalFrame
+from .records import SAFE
+
+CONDUCTORS_HEADER = ("#conductor_id", "span_id", "latitude [deg]", "longitude [deg]", "altitude [m]",
+                     "ground_altitude [m]", "ground_class", "clearance [m]")
+OBSTACLES_HEADER = ("#obstacle_id", "class", "latitude [deg]", "longitude [deg]", "min_clearance [m]")
+
+
+@dataclass
+class FlightEvaluation:
+    measurements: int = 0
+    with_clearance: int = 0
+    on_true_conductor_pct: float = float("nan")
+    clearance_mae_m: float = float("nan")
+    clearance_p95_m: float = float("nan")
+    clearance_bias_m: float = float("nan")
+    violating_obstacles: list[str] = field(default_factory=list)
+    found_confirmed: list[str] = field(default_factory=list)
+    found_suspected: list[str] = field(default_factory=list)
+    missed: list[str] = field(default_factory=list)
+    false_tracks: list[str] = field(default_factory=list)
+    false_safe: int = 0
+    safe_near_violation: int = 0
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _read(path: Path, header: tuple[str, ...]) -> list[list[str]]:
+    if not path.is_file():
+        raise RecordingError(f"{path}: ground truth file missing (only synthetic flights have it)")
+    with open(path, newline="") as f:
+        rows = [r for r in csv.reader(f) if r]
+    if not rows or tuple(c.strip() for c in rows[0]) != header:
+        raise RecordingError(f"{path}: line 1: expected header {','.join(header)}")
+    return rows[1:]
+
+
+def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 0.5,
+                    found_within_m: float = 2.0, judgement_set: int | None = None) -> FlightEvaluation:
+    """Compare the store's latest judgement set with ``flight_dir/groundtruth``."""
+    flight_dir = Path(flight_dir)
+    gt = _read(flight_dir / "groundtruth" / "conductors.csv", CONDUCTORS_HEADER)
+    obst = _read(flight_dir / "groundtruth" / "obstacles.csv", OBSTACLES_HEADER)
+    runs = store.runs()
+    if not runs:
+        return FlightEvaluation()
+    frame = LocalFrame(store.manifest(runs[0]["id"]).local_crs)
+    try:
+        true_pts = frame.to_world([float(r[3]) for r in gt], [float(r[2]) for r in gt],
+                                  [float(r[4]) for r in gt])
+        true_clear = np.array([float(r[7]) for r in gt])
+        true_class = np.array([r[6] for r in gt], dtype=object)
+    except (ValueError, IndexError) as exc:
+        raise RecordingError(f"{flight_dir / 'groundtruth' / 'conductors.csv'}: bad row: {exc}") from None
+
+    meas = store.measurements(judgement_set)
+    ev = FlightEvaluation(measurements=len(meas))
+    if meas:
+        pts = np.array([[m["x"], m["y"], m["z"]] for m in meas], dtype=np.float64)
+        clear = np.array([m["clearance_m"] for m in meas], dtype=np.float64)
+        status = np.array([m["status"] for m in meas], dtype=object)
+        nearest, dist = _nearest(pts, true_pts)
+        on = dist <= on_conductor_m
+        ev.on_true_conductor_pct = 100.0 * float(on.mean())
+        ok = np.isfinite(clear) & on
+        ev.with_clearance = int(np.isfinite(clear).sum())
+        if ok.any():
+            err = clear[ok] - true_clear[nearest[ok]]
+            ev.clearance_mae_m = float(np.abs(err).mean())
+            ev.clearance_p95_m = float(np.percentile(np.abs(err), 95))
+            ev.clearance_bias_m = float(err.mean())
+        if ruleset is not None:
+            thr = np.array([_threshold(ruleset, c) for c in true_class[nearest]])
+            breaks = on & np.isfinite(thr) & (true_clear[nearest] < thr)
+            ev.false_safe = int(np.count_nonzero(breaks & (status == SAFE)))
+
+    # Obstacles: those below their rule are the violations to find.
+    obst_xy, obst_ids = [], []
+    for r in obst:
+        thr = _threshold(ruleset, r[1]) if ruleset is not None else np.nan
+        if np.isfinite(thr) and float(r[4]) < thr:
+            ev.violating_obstacles.append(r[0])
+            obst_ids.append(r[0])
+            obst_xy.append(frame.to_world([float(r[3])], [float(r[2])], [0.0])[0, :2])
+    tracks = store.tracks(judgement_set)
+    matched = set()
+    for t in tracks:
+        p = np.asarray(t["point_world"], dtype=np.float64)[:2]
+        hits = [oid for oid, xy in zip(obst_ids, obst_xy) if np.hypot(*(p - xy)) <= found_within_m]
+        if hits:
+            matched.update(hits)
+            (ev.found_confirmed if t["status"] == "confirmed" else ev.found_suspected).extend(hits)
+        else:
+            ev.false_tracks.append(t["id"])
+    ev.missed = [o for o in ev.violating_obstacles if o not in matched]
+    ev.found_confirmed = sorted(set(ev.found_confirmed))
+    ev.found_suspected = sorted(set(ev.found_suspected) - set(ev.found_confirmed))
+    if meas and obst_xy:
+        d_obs = np.min(np.linalg.norm(pts[:, None, :2] - np.array(obst_xy)[None], axis=2), axis=1)
+        ev.safe_near_violation = int(np.count_nonzero((d_obs <= found_within_m) & (status == SAFE)))
+    return ev
+
+
+def _threshold(ruleset, ground_class: str) -> float:
+    rule = ruleset.rule_for(ground_class, "vertical") if ruleset is not None else None
+    return float(rule.min_distance_m) if rule is not None else np.nan
+
+
+def _nearest(points: np.ndarray, ref: np.ndarray, chunk: int = 2048) -> tuple[np.ndarray, np.ndarray]:
+    """Index of and distance to the nearest reference point, chunked brute force."""
+    idx = np.empty(len(points), dtype=np.int64)
+    dist = np.empty(len(points))
+    for i in range(0, len(points), chunk):
+        d = np.linalg.norm(points[i:i + chunk, None, :] - ref[None, :, :], axis=2)
+        idx[i:i + chunk] = d.argmin(axis=1)
+        dist[i:i + chunk] = d[np.arange(len(d)), idx[i:i + chunk]]
+    return idx, dist
+
+
+def format_evaluation(ev: FlightEvaluation) -> str:
+    lines = [
+        f"measurements        {ev.measurements} ({ev.with_clearance} with a clearance)",
+        f"on a true conductor {ev.on_true_conductor_pct:.1f} % (within 0.5 m)",
+        f"clearance error     MAE {ev.clearance_mae_m:.3f} m, p95 {ev.clearance_p95_m:.3f} m, "
+        f"bias {ev.clearance_bias_m:+.3f} m",
+        f"violating obstacles {len(ev.violating_obstacles)}: {', '.join(ev.violating_obstacles) or '-'}",
+        f"  found confirmed   {', '.join(ev.found_confirmed) or '-'}",
+        f"  found suspected   {', '.join(ev.found_suspected) or '-'}",
+        f"  missed            {', '.join(ev.missed) or '-'}",
+        f"false tracks        {len(ev.false_tracks)} {', '.join(ev.false_tracks)}",
+        f"false safe          {ev.false_safe} (safe where the truth breaks the rule)",
+        f"safe near violation {ev.safe_near_violation} (measurements within 2 m of a violating obstacle)",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,250 @@
+"""Perception chain for one frame set: images -> conductor and ground points in world.
+
+Per frame set (the published Table 6 stages, timed): rectify each pair,
+detect power lines and reconstruct them in 3D on every line pair (both by
+default: nothing assumes the published mounting), segment the ground of the
+ground pair, match it densely only around the conductors' projected plumb
+lines, bring every point camera -> body -> NED -> WGS 84 -> world, and work
+out which part of each conductor's column the ground rays observed. The
+engine (clearance_engine.engine) then judges, tracks and stores.
+
+Backends are resolved once from the plugin registry, then called directly.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from clearance_engine import backends as bk
+from clearance_engine import geometry as geom
+from clearance_engine.arrays import check_shape
+from clearance_engine.errors import ClearanceError
+from clearance_engine.observability import ColumnParams, observe_columns
+from clearance_engine.pluginmanager import build_registry
+
+from .rectify import Rectifier, rectifiers
+from .sync import FrameSet
+
+STAGES = ("rectify", "line_detection", "line_3d", "segmentation", "ground_3d", "observability",
+          "judge")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """line_pairs: pair indices (0 upper, 1 lower) searched for conductors;
+    ground_pair: the pair that reconstructs the ground; backend names (None:
+    the registry's highest priority); roi_half_width_px / roi_drop_m: the
+    bands around projected plumb lines that ground matching is limited to;
+    conductor_match_m: largest distance to a design conductor for a point to
+    take its id; min_line_points: reconstructed lines with fewer points are
+    dropped."""
+
+    line_pairs: tuple[int, ...] = (0, 1)
+    ground_pair: int = 1
+    line_detector: str | None = None
+    line_reconstructor: str | None = None
+    ground_segmenter: str | None = None
+    ground_reconstructor: str | None = None
+    roi_half_width_px: int = 24
+    roi_drop_m: float = 40.0
+    conductor_match_m: float = 1.5
+    min_line_points: int = 8
+    column: ColumnParams = field(default_factory=ColumnParams)
+
+
+@dataclass
+class Perceived:
+    """Everything the engine needs for one frame set, in world coordinates.
+
+    conductor_points_world: (N, 3) float64; conductor_id: (N,) object;
+    ground_points_world: (M, 3) float64; ground_labels: (M,) int64 class ids;
+    observed_depth_m / column_reaches_surface: (N,) column observation;
+    camera_world: (3,) ground-pair left camera centre; timings_s per stage.
+    """
+
+    frame_ts: int
+    conductor_points_world: np.ndarray
+    conductor_id: np.ndarray
+    ground_points_world: np.ndarray
+    ground_labels: np.ndarray
+    observed_depth_m: np.ndarray
+    column_reaches_surface: np.ndarray
+    camera_world: np.ndarray
+    timings_s: dict[str, float]
+    lines_seen: int
+
+
+class Pipeline:
+    """Resolves the backends once; ``perceive(frame_set)`` per frame set."""
+
+    def __init__(self, rig, corridor, config: PipelineConfig = PipelineConfig(), registry=None):
+        self.config = config
+        self.corridor = corridor
+        self.rect: tuple[Rectifier, ...] = rectifiers(rig)
+        reg = registry or build_registry()
+        self.detector = reg.create(bk.LINE_DETECTOR, config.line_detector)
+        self.line3d = reg.create(bk.LINE_RECONSTRUCTOR, config.line_reconstructor)
+        self.segmenter = reg.create(bk.GROUND_SEGMENTER, config.ground_segmenter)
+        self.ground3d = reg.create(bk.GROUND_RECONSTRUCTOR, config.ground_reconstructor)
+        for k in (*config.line_pairs, config.ground_pair):
+            if k not in (0, 1):
+                raise ClearanceError(f"pair index {k}: pairs are 0 (upper, cam0/cam1) and 1 (lower, cam2/cam3)")
+
+    # -- frames --------------------------------------------------------------
+    def _pose(self, fs: FrameSet, k: int):
+        return fs.upper_pose if k == 0 else fs.lower_pose
+
+    def rect_to_world(self, k: int, pose, points_rect) -> np.ndarray:
+        """(N, 3) rectified camera points of pair k -> world, through rig and pose."""
+        body = self.rect[k].rect_to_body(points_rect)
+        ned = geom.body_to_ned(pose.q_body_to_ned, body)
+        lat, lon, h = geom.ned_points_to_geodetic(pose.lat_deg, pose.lon_deg, pose.alt_m, ned)
+        return self.corridor.to_world(lon, lat, h)
+
+    def world_to_rect(self, k: int, pose, points_world) -> np.ndarray:
+        lonlat = self.corridor.to_wgs84(points_world)
+        ned = geom.geodetic_to_ned_points(pose.lat_deg, pose.lon_deg, pose.alt_m,
+                                          lonlat[:, 1], lonlat[:, 0], lonlat[:, 2])
+        body = geom.ned_to_body(pose.q_body_to_ned, ned)
+        return geom.apply_transform(geom.invert_transform(self.rect[k].T_imu_rect), body)
+
+    def _up_rect(self, k: int, pose) -> np.ndarray:
+        up_body = geom.ned_to_body(pose.q_body_to_ned, np.array([[0.0, 0.0, -1.0]]))
+        R = geom.invert_transform(self.rect[k].T_imu_rect)[:3, :3]
+        return R @ up_body[0]
+
+    # -- the chain -------------------------------------------------------------
+    def perceive(self, fs: FrameSet) -> Perceived:
+        """Points for the engine. Raises ClearanceError for an unusable frame set."""
+        if fs.degraded:
+            raise ClearanceError(fs.degraded)
+        if fs.images is None:
+            raise ClearanceError("frame set has no images loaded")
+        t = {s: 0.0 for s in STAGES}
+        cfg = self.config
+        rectified = {}
+        for k in sorted({*cfg.line_pairs, cfg.ground_pair}):
+            left, right = fs.images[2 * k], fs.images[2 * k + 1]
+            if left is None or right is None or self._pose(fs, k) is None:
+                raise ClearanceError(f"pair {k}: missing image or pose")
+            t0 = time.perf_counter()
+            rectified[k] = self.rect[k].rectify(_bgr(left), _bgr(right))
+            t["rectify"] += time.perf_counter() - t0
+
+        cond_world, lines_seen = [], 0
+        for k in cfg.line_pairs:
+            lr, rr = rectified[k]
+            t0 = time.perf_counter()
+            prob_l, cl_l = self.detector.detect(lr)
+            prob_r, cl_r = self.detector.detect(rr)
+            t["line_detection"] += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            pts, line_id = _reconstruct(self.line3d, cl_l, cl_r, self.rect[k], prob_l, prob_r,
+                                        self._up_rect(k, self._pose(fs, k)))
+            keep = _big_lines(line_id, cfg.min_line_points)
+            t["line_3d"] += time.perf_counter() - t0
+            if keep.any():
+                cond_world.append(self.rect_to_world(k, self._pose(fs, k), pts[keep]))
+                lines_seen += len(np.unique(line_id[keep]))
+        cond = np.vstack(cond_world) if cond_world else np.empty((0, 3))
+
+        k = cfg.ground_pair
+        pose = self._pose(fs, k)
+        lr, rr = rectified[k]
+        t0 = time.perf_counter()
+        classes = self.segmenter.segment(lr)
+        t["segmentation"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        roi = self.plumb_line_roi(k, pose, cond, lr.shape[:2])
+        if roi.any():
+            g_rect, g_cls = self.ground3d.reconstruct(lr, rr, classes, self.rect[k], roi=roi)
+        else:
+            g_rect, g_cls = np.empty((0, 3)), np.empty(0, dtype=np.uint8)
+        ok = np.isfinite(g_rect).all(axis=1) & (g_cls < 5)      # 255: sky / none
+        ground = self.rect_to_world(k, pose, g_rect[ok]) if ok.any() else np.empty((0, 3))
+        labels = g_cls[ok].astype(np.int64)
+        t["ground_3d"] += time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        camera = self.rect_to_world(k, pose, np.zeros((1, 3)))[0]
+        obs = observe_columns(cond, camera, ground, cfg.column) if len(cond) else None
+        t["observability"] += time.perf_counter() - t0
+        return Perceived(
+            frame_ts=int(fs.frame_ts_ns), conductor_points_world=cond,
+            conductor_id=self.assign_conductors(cond), ground_points_world=ground,
+            ground_labels=labels,
+            observed_depth_m=obs.depth_m if obs is not None else np.zeros(0),
+            column_reaches_surface=obs.reaches_surface if obs is not None else np.zeros(0, bool),
+            camera_world=camera, timings_s=t, lines_seen=lines_seen)
+
+    def plumb_line_roi(self, k: int, pose, cond_world: np.ndarray, shape) -> np.ndarray:
+        """(H, W) bool: bands around the conductors' plumb lines in pair k's left image."""
+        h, w = shape
+        roi = np.zeros((h, w), dtype=bool)
+        if len(cond_world) == 0:
+            return roi
+        step = max(1, len(cond_world) // 400)
+        tops = cond_world[::step]
+        drops = np.arange(0.0, self.config.roi_drop_m + 1e-9, 0.5)
+        column = (tops[:, None, :] - drops[None, :, None] * np.array([0.0, 0.0, 1.0])).reshape(-1, 3)
+        rect = self.world_to_rect(k, pose, column)
+        r = self.rect[k]
+        front = rect[:, 2] > 0.5
+        u = r.focal_px * rect[front, 0] / rect[front, 2] + r.cx_px
+        v = r.focal_px * rect[front, 1] / rect[front, 2] + r.cy_px
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        hw = self.config.roi_half_width_px
+        # Mark each row's span of plumb-line columns, widened by the band half width.
+        ui, vi = np.round(u[inside]).astype(int), np.round(v[inside]).astype(int)
+        for dv in range(-2, 3):
+            rows = np.clip(vi + dv, 0, h - 1)
+            lo = np.clip(ui - hw, 0, w - 1)
+            hi = np.clip(ui + hw, 0, w - 1)
+            diff = np.zeros((h, w + 1), dtype=np.int32)
+            np.add.at(diff, (rows, lo), 1)
+            np.add.at(diff, (rows, hi + 1), -1)
+            roi |= np.cumsum(diff, axis=1)[:, :w] > 0
+        return roi
+
+    def assign_conductors(self, points_world: np.ndarray) -> np.ndarray:
+        """(N,) object: the nearest design conductor's id within conductor_match_m, else None."""
+        ids = np.full(len(points_world), None, dtype=object)
+        if len(points_world) == 0 or not self.corridor.conductors:
+            return ids
+        where = self.corridor.locate(points_world)
+        best = np.full(len(points_world), np.inf)
+        for c in self.corridor.conductors:
+            sel = where.span_id == c.span_id
+            if not sel.any():
+                continue
+            design = c.points_world(where.chainage_m[sel])
+            d = np.linalg.norm(design - points_world[sel], axis=1)
+            idx = np.flatnonzero(sel)
+            better = np.isfinite(d) & (d < best[idx]) & (d <= self.config.conductor_match_m)
+            best[idx[better]] = d[better]
+            ids[idx[better]] = c.id
+        return ids
+
+
+def _bgr(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 2:
+        return np.repeat(image[:, :, None], 3, axis=2)
+    return image
+
+
+def _reconstruct(line3d, cl_l, cl_r, calibration, prob_l, prob_r, up_rect):
+    """Points and line ids from the line reconstructor (rich result when it has one)."""
+    if hasattr(line3d, "reconstruct_lines"):
+        res = line3d.reconstruct_lines(cl_l, cl_r, calibration, prob_l, prob_r, up_rect)
+        return res.points_cam, res.line_id
+    pts = check_shape(line3d.reconstruct(cl_l, cl_r, calibration), ["N", 3], "points_cam")
+    return pts, np.zeros(len(pts), dtype=np.int64)
+
+
+def _big_lines(line_id: np.ndarray, min_points: int) -> np.ndarray:
+    if len(line_id) == 0:
+        return np.zeros(0, dtype=bool)
+    ids, counts = np.unique(line_id, return_counts=True)
+    return np.isin(line_id, ids[counts >= min_points])

@@ -1,0 +1,1049 @@
+r"""Power line 3D from a rectified stereo pair: the epipolar method, with the
+ambiguities of a real line array handled (OpenCV + numpy, no weights).
+
+Input: the left and right 1-px centreline masks of a *rectified* pair (the
+line detector's output, e.g. ``cv2.ximgproc.thinning``), optionally its
+probability maps, and the rectified pinhole model (``f``, ``cx``, ``cy``,
+baseline ``B``; a point at left column ``x`` is at ``x - d`` in the right
+image and at depth ``Z = f B / d``).
+
+1. **Curves.** Staircase corners are removed from the thinned masks, then
+   junction pixels (3+ neighbours) and their ring are cut
+   out of each centreline mask, the remaining 8-connected pieces are linked
+   end to end when their gap is short and their end tangents continue each
+   other (bridges detector breaks and keeps two conductors that cross in the
+   image apart), and curves shorter than ``min_length_frac`` of the image
+   width are dropped (clutter). A curve's pixels are ordered along its
+   principal axis (a conductor's image is a graph over its span direction).
+2. **Sub-pixel centre** from the line's cross-profile: the probability map
+   (a blurred centreline when none is given) is sampled across the local
+   tangent at -2..2 px, a parabola through the peak gives the centre, and
+   a Gaussian (log-parabola) fit re-centred there refines it twice.
+3. **Row crossings.** Where a curve crosses a rectified row, a total least
+   squares line through the sub-pixel centres around it (window of
+   ``tangent_half_window`` px plus the row's run) is intersected with the
+   row. The *crossing angle* ``theta`` between the curve tangent and the
+   row is measured there: a centre error ``s_n`` across the line becomes
+   ``s_n / sin(theta)`` along the row, and a residual vertical misalignment
+   ``dy`` of the rectification becomes ``dy / tan(theta)``, so crossings
+   under ``min_crossing_angle_deg`` are dropped rather than matched into
+   wrong depths (why the published rig rolls its upper baseline 10 deg).
+4. **Matching.** Every left curve is tried against every right curve: on
+   their common rows the disparities ``d = xL - xR`` inside the depth range
+   are fitted with a robust disparity model (2-point RANSAC on ``d`` along
+   the curve, then iteratively reweighted ``d = a x + b y + c``, which is
+   exact for a conductor lying in a plane): disparity continuity along the
+   line. Models are extracted one after another (a curve that is two
+   conductors at different depths in one view gets one each); a model is a
+   candidate when it explains enough rows. The chosen candidates are the
+   largest total of matched rows with no crossing used twice and the
+   left-to-right order preserved between the views on shared rows (exact
+   branch and bound). Rows that a rejected candidate explains as well, and
+   that only one chosen candidate excludes, have no unique depth and are
+   dropped (a line seen in one view beside its neighbour, a ghost line).
+   Then a left-right check per point: a match is dropped
+   when another crossing of either image lies within tolerance of where its
+   model puts the partner (ambiguous), and rows where two chosen candidates
+   swap order (a near and a far line crossing in the image) are dropped.
+5. **Triangulation** ``Z = f B / d``, ``X = (x - cx) Z / f``,
+   ``Y = (y - cy) Z / f`` with ``sigma_d^2 = s_xL^2 + s_xR^2 +
+   (dy / tan theta)^2`` and ``sigma_Z = Z^2 sigma_d / (f B)``.
+6. **Conductors in 3D.** Each chosen candidate is a fragment, fitted with
+   a catenary in its vertical plane (``up_cam``, world up in the rectified
+   camera frame; without it the plane of the significant sag, weighing the
+   depth noise along the viewing ray, else the image's across-line
+   direction) by reweighted Gauss-Newton with outlier rejection. Outliers
+   that form a long stretch of their own are split off as another
+   conductor; fragments lying on each other's catenary without covering the
+   same stretch are merged (a conductor broken in the image); side-by-side
+   ones stay apart (resolved sub-conductors; a bundle merged in the image
+   is one conductor); short ones are dropped; outliers leave the output.
+
+Catenary parametrisation in the plane (``s`` along the horizontal span
+direction from the fragment centroid, ``h`` up): ``h(s) = c + (cosh(k s +
+asinh m) - sqrt(1 + m^2)) / k`` with height ``c`` and slope ``m`` at
+``s = 0`` and curvature ``k = 1/a`` (``a`` = horizontal tension / weight per
+length); its limit ``k -> 0`` is the straight line ``c + m s``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+import cv2
+import numpy as np
+
+from clearance_engine.arrays import check_shape
+from clearance_engine.backends import LINE_RECONSTRUCTOR, BackendSpec
+from clearance_engine.errors import PluginError, ShapeError
+from clearance_engine.hookspecs import hookimpl
+
+
+@dataclass(frozen=True)
+class EpipolarParams:
+    """Parameters of :class:`EpipolarLineReconstructor` (px are image pixels).
+
+    min_length_frac:        image curves shorter than this fraction of the
+                            image width are clutter.
+    link_gap_px:            largest gap bridged between curve pieces.
+    link_angle_deg:         pieces link when their end tangents and the gap
+                            agree within this angle.
+    tangent_half_window:    px each side of a crossing for the local line fit.
+    border_px:              crossings this close to the image edge are dropped
+                            (their cross-profile is cut off).
+    min_crossing_angle_deg: crossings whose tangent is closer than this to
+                            the row (epipolar) direction are dropped.
+    min_depth_m, max_depth_m: depth range searched (disparity range).
+    sigma_normal_px:        floor of the centre localisation across a line.
+    max_sigma_normal_px:    crossings whose local line fit scatters more than
+                            this (a junction, a kink, clutter touching) are
+                            dropped.
+    row_misalignment_px:    expected residual vertical misalignment of the
+                            rectification (enters sigma_d as dy / tan theta).
+    match_tol_px:           floor of the disparity inlier tolerance ...
+    match_nsigma:           ... else this many sigma_d.
+    min_match_rows:         fewest agreeing rows of a pairing.
+    min_inlier_frac:        share of the common rows a pairing must explain.
+    ordering_violation_frac: two pairings swapping order on more than this
+                            share of their shared rows cannot both hold.
+    ransac_iters, seed:     RANSAC of the disparity model (deterministic).
+    min_conductor_length_m: fitted conductors shorter than this are dropped.
+    min_conductor_points:   ... and those with fewer points.
+    merge_tol_m:            floor of the distance under which a fragment lies
+                            on another's catenary (else 3 sigma_Z).
+    fit_nsigma, fit_floor_m: catenary outliers: residual over fit_nsigma
+                            robust sigmas (at least fit_floor_m).
+    """
+
+    min_length_frac: float = 0.05
+    link_gap_px: float = 12.0
+    link_angle_deg: float = 20.0
+    tangent_half_window: int = 6
+    border_px: float = 3.0
+    min_crossing_angle_deg: float = 10.0
+    min_depth_m: float = 2.0
+    max_depth_m: float = 1000.0
+    sigma_normal_px: float = 0.05
+    max_sigma_normal_px: float = 0.5
+    row_misalignment_px: float = 0.0
+    match_tol_px: float = 0.5
+    match_nsigma: float = 3.0
+    min_match_rows: int = 15
+    min_inlier_frac: float = 0.3
+    ordering_violation_frac: float = 0.1
+    ransac_iters: int = 64
+    seed: int = 0
+    min_conductor_length_m: float = 1.0
+    min_conductor_points: int = 15
+    merge_tol_m: float = 0.25
+    fit_nsigma: float = 3.5
+    fit_floor_m: float = 0.03
+
+
+# --------------------------------------------------------------------------
+# results
+# --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class CatenaryFit:
+    """One conductor's catenary, in the rectified left camera frame.
+
+    line_id:         int, conductor index within the frame.
+    origin_cam:      (3,) float64, m: the plane point at ``s = 0, h = 0``.
+    along_cam:       (3,) float64 unit: horizontal span direction (``s``).
+    up_cam:          (3,) float64 unit: the plane's vertical (``h``).
+    height_m, slope, curvature_per_m: ``c``, ``m``, ``k`` of the module
+                     docstring (``1 / k`` is the catenary parameter ``a``).
+    s_min_m, s_max_m: observed extent along ``s``, m.
+    sag_m:           largest vertical distance between the chord joining the
+                     ends of the observed extent and the curve, m.
+    rms_m:           rms 3D distance of the inliers to the curve, m.
+    n_points:        inlier points.
+    vertical_known:  True when ``up_cam`` came from the caller (a true
+                     vertical plane), False for the plane of best fit.
+    """
+
+    line_id: int
+    origin_cam: np.ndarray
+    along_cam: np.ndarray
+    up_cam: np.ndarray
+    height_m: float
+    slope: float
+    curvature_per_m: float
+    s_min_m: float
+    s_max_m: float
+    sag_m: float
+    rms_m: float
+    n_points: int
+    vertical_known: bool
+
+    @property
+    def catenary_a_m(self) -> float:
+        """Catenary parameter ``a = H / w``, m (inf for a straight fit)."""
+        return math.inf if self.curvature_per_m <= 0 else 1.0 / self.curvature_per_m
+
+    @property
+    def length_m(self) -> float:
+        return self.s_max_m - self.s_min_m
+
+    def height_at(self, s_m: np.ndarray) -> np.ndarray:
+        """``h(s)``, m, for (N,) float64 ``s_m``."""
+        return _cat_h(np.asarray(s_m, dtype=np.float64), self.height_m, self.slope,
+                      self.curvature_per_m)
+
+    def points_at(self, s_m: np.ndarray) -> np.ndarray:
+        """(N, 3) float64 camera-frame points of the curve at (N,) ``s_m``."""
+        s = np.asarray(s_m, dtype=np.float64)
+        return (self.origin_cam + s[:, None] * self.along_cam
+                + self.height_at(s)[:, None] * self.up_cam)
+
+    def distance(self, points_cam: np.ndarray) -> np.ndarray:
+        """(N,) float64 m, approximate distance of (N, 3) points to the curve."""
+        p = check_shape(points_cam, ["N", 3], "points_cam")
+        return _curve_distance(p, self.origin_cam, self.along_cam, self.up_cam,
+                               (self.height_m, self.slope, self.curvature_per_m))
+
+
+@dataclass(frozen=True, eq=False)
+class LineReconstruction:
+    """What :meth:`EpipolarLineReconstructor.reconstruct_lines` returns.
+
+    points_cam:         (N, 3) float64, m, rectified left camera frame.
+    line_id:            (N,) int64, index into ``lines``.
+    sigma_z_m:          (N,) float64, m, 1-sigma depth uncertainty.
+    pixels_left:        (N, 2) float64, px, (x, y) of the point in the left
+                        rectified image.
+    disparity_px:       (N,) float64, px.
+    crossing_angle_rad: (N,) float64, rad in [0, pi/2], tangent vs row.
+    lines:              tuple of CatenaryFit, one per conductor.
+    stats:              dict of counts (curves, crossings dropped for the
+                        angle, ambiguous matches, fit outliers, ...).
+    """
+
+    points_cam: np.ndarray
+    line_id: np.ndarray
+    sigma_z_m: np.ndarray
+    pixels_left: np.ndarray
+    disparity_px: np.ndarray
+    crossing_angle_rad: np.ndarray
+    lines: tuple[CatenaryFit, ...]
+    stats: dict = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------
+# the backend
+# --------------------------------------------------------------------------
+
+
+class EpipolarLineReconstructor:
+    """Rectified-row matching of conductor centrelines (module docstring).
+
+    Options are the fields of :class:`EpipolarParams`.
+    """
+
+    def __init__(self, **options):
+        names = {f.name for f in fields(EpipolarParams)}
+        unknown = sorted(set(options) - names)
+        if unknown:
+            raise PluginError(f"epipolar line reconstructor: unknown options {unknown}; "
+                              f"valid: {sorted(names)}")
+        self.params = EpipolarParams(**options)
+        p = self.params
+        if not (0 < p.min_depth_m < p.max_depth_m):
+            raise PluginError("epipolar line reconstructor: need 0 < min_depth_m < max_depth_m")
+        if not (0 <= p.min_crossing_angle_deg < 90):
+            raise PluginError("epipolar line reconstructor: min_crossing_angle_deg in [0, 90)")
+
+    # the LineReconstructor protocol
+    def reconstruct(self, centreline_left: np.ndarray, centreline_right: np.ndarray,
+                    calibration, prob_left: np.ndarray | None = None,
+                    prob_right: np.ndarray | None = None,
+                    up_cam: np.ndarray | None = None) -> np.ndarray:
+        """Conductor points only: ``reconstruct_lines(...).points_cam``.
+
+        :returns: (N, 3) float64, m, rectified left camera frame.
+        """
+        return self.reconstruct_lines(centreline_left, centreline_right, calibration,
+                                      prob_left, prob_right, up_cam).points_cam
+
+    def reconstruct_lines(self, centreline_left: np.ndarray, centreline_right: np.ndarray,
+                          calibration, prob_left: np.ndarray | None = None,
+                          prob_right: np.ndarray | None = None,
+                          up_cam: np.ndarray | None = None) -> LineReconstruction:
+        """Match, triangulate, separate and fit the conductors of one pair.
+
+        :param centreline_left: (H, W) bool, left rectified centrelines.
+        :param centreline_right: (H, W) bool, right rectified centrelines.
+        :param calibration: StereoCalibration (focal_px, cx_px, cy_px,
+            baseline_m) of the rectified pair.
+        :param prob_left: (H, W) float32 in [0, 1] or None, left conductor
+            probability (the cross-profile for the sub-pixel centre).
+        :param prob_right: (H, W) float32 in [0, 1] or None, right.
+        :param up_cam: (3,) float64 or None, world up as a unit vector in the
+            rectified left camera frame (from rig + pose); None fits each
+            conductor in its plane of best fit.
+        :returns: LineReconstruction (points never NaN; unmatched rows are
+            left out).
+        """
+        p = self.params
+        left = _mask(centreline_left, "centreline_left")
+        right = _mask(centreline_right, "centreline_right")
+        if left.shape != right.shape:
+            raise ShapeError(f"centreline_right: shape {right.shape} differs from "
+                             f"centreline_left {left.shape}")
+        pl = _prob(prob_left, left, "prob_left")
+        pr = _prob(prob_right, right, "prob_right")
+        f, cx, cy, b = (float(calibration.focal_px), float(calibration.cx_px),
+                        float(calibration.cy_px), float(calibration.baseline_m))
+        if not (f > 0 and b > 0 and math.isfinite(cx) and math.isfinite(cy)):
+            raise PluginError(f"epipolar line reconstructor: bad calibration f={f} B={b}")
+        up = None
+        if up_cam is not None:
+            up = check_shape(up_cam, [3], "up_cam")
+            nrm = float(np.linalg.norm(up))
+            if not (nrm > 0 and math.isfinite(nrm)):
+                raise PluginError("epipolar line reconstructor: up_cam must be a finite non-zero vector")
+            up = up / nrm
+
+        min_len = p.min_length_frac * left.shape[1]
+        curves_l = _curves(left, pl, min_len, p)
+        curves_r = _curves(right, pr, min_len, p)
+        xl = _crossings(curves_l, p, left.shape)
+        xr = _crossings(curves_r, p, left.shape)
+        stats = {"curves_left": len(curves_l), "curves_right": len(curves_r),
+                 "crossings_left": len(xl["row"]), "crossings_right": len(xr["row"])}
+        matches, mstats = _match(xl, xr, f * b, p)
+        stats.update(mstats)
+        return _triangulate_and_fit(matches, xl, f, cx, cy, b, up, p, stats)
+
+
+# --------------------------------------------------------------------------
+# inputs
+# --------------------------------------------------------------------------
+
+
+def _mask(m, name) -> np.ndarray:
+    a = np.asarray(m)
+    if a.ndim != 2:
+        raise ShapeError(f"{name}: expected shape (H, W), got {a.shape}")
+    return a.astype(bool)
+
+
+def _prob(prob, mask, name) -> np.ndarray:
+    if prob is None:
+        # A blurred centreline: the parabola then centres on the pixel chain.
+        return cv2.GaussianBlur(mask.astype(np.float32), (0, 0), 1.0)
+    a = np.asarray(prob, dtype=np.float32)
+    if a.shape != mask.shape:
+        raise ShapeError(f"{name}: shape {a.shape} differs from the centreline {mask.shape}")
+    return np.nan_to_num(a, nan=0.0)
+
+
+# --------------------------------------------------------------------------
+# 1-2. curves and their sub-pixel centres
+# --------------------------------------------------------------------------
+
+# 8-ring in circular order (dy, dx): N, NE, E, SE, S, SW, W, NW
+_RING = ((-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1))
+
+
+def _shift(pad: np.ndarray, dy: int, dx: int, shape) -> np.ndarray:
+    h, w = shape
+    return pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+
+
+def _unstair(mask: np.ndarray) -> np.ndarray:
+    """Drop the staircase corners a thinning leaves (a pixel whose two
+    adjacent 4-neighbours are set while the opposite side is empty): the
+    curve stays 8-connected and an interior pixel then has 2 neighbours."""
+    m = mask.copy()
+    # (4-neighbour a, 4-neighbour b, the three opposite pixels that must be empty)
+    cases = (((0, -1), (1, 0), ((-1, 0), (0, 1), (-1, 1))),
+             ((0, 1), (1, 0), ((-1, 0), (0, -1), (-1, -1))),
+             ((0, -1), (-1, 0), ((1, 0), (0, 1), (1, 1))),
+             ((0, 1), (-1, 0), ((1, 0), (0, -1), (1, -1))))
+    for na, nb, empty in cases:
+        pad = np.pad(m, 1)
+        hit = m & _shift(pad, *na, m.shape) & _shift(pad, *nb, m.shape)
+        for e in empty:
+            hit &= ~_shift(pad, *e, m.shape)
+        m &= ~hit
+    return m
+
+
+def _junctions(mask: np.ndarray) -> np.ndarray:
+    """(H, W) bool: pixels of an unstaired skeleton with 3+ neighbours."""
+    pad = np.pad(mask, 1)
+    count = np.zeros(mask.shape, np.int32)
+    for dy, dx in _RING:
+        count += _shift(pad, dy, dx, mask.shape)
+    return mask & (count >= 3)
+
+
+@dataclass
+class _Curve:
+    pts: np.ndarray      # (n, 2) float64 integer pixel (x, y), ordered along the curve
+    sub: np.ndarray      # (n, 2) float64 sub-pixel centres
+
+
+def _order(pts: np.ndarray) -> np.ndarray:
+    c = pts - pts.mean(axis=0)
+    _, vecs = np.linalg.eigh(c.T @ c)
+    t = c @ vecs[:, -1]
+    return pts[np.argsort(t, kind="stable")]
+
+
+def _curves(mask: np.ndarray, prob: np.ndarray, min_len: float, p: EpipolarParams) -> list[_Curve]:
+    mask = _unstair(mask)
+    # cut junctions with their ring, so no branch stays attached diagonally
+    junction = cv2.dilate(_junctions(mask).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    cut = mask & ~junction
+    n, labels = cv2.connectedComponents(cut.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return []
+    ys, xs = np.nonzero(labels)
+    lab = labels[ys, xs]
+    order = np.argsort(lab, kind="stable")
+    bounds = np.searchsorted(lab[order], np.arange(1, n + 1))
+    pieces = []
+    for i in range(n - 1):
+        idx = order[bounds[i]:bounds[i + 1]]
+        # stubs between junctions have no direction to link by
+        if len(idx) >= 2 * p.tangent_half_window + 3:
+            pieces.append(_order(np.column_stack([xs[idx], ys[idx]]).astype(np.float64)))
+    pieces = _link(pieces, p)
+    h, w = mask.shape
+    out = []
+    for pts in pieces:
+        if len(pts) < min_len:
+            continue
+        out.append(_Curve(pts, _subpixel(pts, prob, p.tangent_half_window)))
+    return out
+
+
+def _link(pieces: list[np.ndarray], p: EpipolarParams) -> list[np.ndarray]:
+    """Join pieces whose ends continue each other (union-find, best first)."""
+    if len(pieces) < 2:
+        return pieces
+    k = 8
+    ends = []                                   # (piece, position, outward direction)
+    for i, pts in enumerate(pieces):
+        j = min(k, len(pts) - 1)
+        for pos, inner in ((pts[0], pts[j]), (pts[-1], pts[-1 - j])):
+            d = pos - inner
+            nd = np.linalg.norm(d)
+            ends.append((i, pos, d / nd if nd > 0 else d))
+    cos_max = math.cos(math.radians(p.link_angle_deg))
+    cands = []
+    for a in range(len(ends)):
+        ia, pa, da = ends[a]
+        for bb in range(a + 1, len(ends)):
+            ib, pb, db = ends[bb]
+            if ia == ib:
+                continue
+            gap = pb - pa
+            dist = float(np.linalg.norm(gap))
+            if dist > p.link_gap_px:
+                continue
+            if float(da @ -db) < cos_max:
+                continue
+            if dist > 2.5 and (float(da @ gap) < cos_max * dist or float(db @ -gap) < cos_max * dist):
+                continue
+            cands.append((dist - 2.0 * float(da @ -db), a, bb))
+    parent = list(range(len(pieces)))
+
+    def root(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    used = set()
+    for _, a, bb in sorted(cands):
+        if a in used or bb in used:
+            continue
+        ra, rb = root(ends[a][0]), root(ends[bb][0])
+        if ra == rb:
+            continue
+        parent[rb] = ra
+        used.update((a, bb))
+    groups: dict[int, list[np.ndarray]] = {}
+    for i, pts in enumerate(pieces):
+        groups.setdefault(root(i), []).append(pts)
+    return [_order(np.concatenate(g)) if len(g) > 1 else g[0] for g in groups.values()]
+
+
+def _tangents(pts: np.ndarray, k: int) -> np.ndarray:
+    n = len(pts)
+    i = np.arange(n)
+    t = pts[np.minimum(i + k, n - 1)] - pts[np.maximum(i - k, 0)]
+    nt = np.linalg.norm(t, axis=1, keepdims=True)
+    return t / np.where(nt > 0, nt, 1.0)
+
+
+def _sample(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    mx = x.astype(np.float32).reshape(-1, 1)
+    my = y.astype(np.float32).reshape(-1, 1)
+    return cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=0).reshape(x.shape).astype(np.float64)
+
+
+def _vertex(a, c, e, log: bool):
+    """Offset of the peak of three samples at -1, 0, 1 (Gaussian or parabola)."""
+    if log:
+        pos = (a > 1e-6) & (c > 1e-6) & (e > 1e-6)
+        la, lc, le = (np.log(np.where(pos, v, 1.0)) for v in (a, c, e))
+        den = la - 2 * lc + le
+        ok = pos & (den < -1e-9)
+        d_log = 0.5 * (la - le) / np.where(ok, den, -1.0)
+    den = a - 2 * c + e
+    okp = (den < -1e-9) & (c > 0)
+    d = np.where(okp, 0.5 * (a - e) / np.where(okp, den, -1.0), 0.0)
+    if log:
+        d = np.where(ok, d_log, d)
+    return d, okp
+
+
+def _subpixel(pts: np.ndarray, prob: np.ndarray, k: int) -> np.ndarray:
+    """Centres from the profile across the line: the peak of five samples,
+    a parabola through it, then a Gaussian fit re-centred on that estimate
+    (a three-point fit is least biased near its centre)."""
+    t = _tangents(pts, k)
+    nrm = np.column_stack([-t[:, 1], t[:, 0]])
+    offs = np.arange(-2, 3, dtype=np.float64)
+    sx = pts[:, 0:1] + offs * nrm[:, 0:1]
+    sy = pts[:, 1:2] + offs * nrm[:, 1:2]
+    v = _sample(prob, sx.ravel(), sy.ravel()).reshape(len(pts), 5)
+    m = 1 + np.argmax(v[:, 1:4], axis=1)                 # peak among -1..1
+    r = np.arange(len(pts))
+    d, ok = _vertex(v[r, m - 1], v[r, m], v[r, m + 1], log=False)
+    delta = np.clip(np.where(ok, offs[m] + d, 0.0), -1.5, 1.5)
+    for _ in range(2):
+        q = pts + delta[:, None] * nrm
+        o3 = np.array([-1.0, 0.0, 1.0])
+        v3 = _sample(prob, (q[:, 0:1] + o3 * nrm[:, 0:1]).ravel(),
+                     (q[:, 1:2] + o3 * nrm[:, 1:2]).ravel()).reshape(len(pts), 3)
+        d, ok = _vertex(v3[:, 0], v3[:, 1], v3[:, 2], log=True)
+        delta = np.clip(delta + np.where(ok, np.clip(d, -0.75, 0.75), 0.0), -2.0, 2.0)
+    return pts + delta[:, None] * nrm
+
+
+# --------------------------------------------------------------------------
+# 3. row crossings
+# --------------------------------------------------------------------------
+
+
+def _crossings(curves: list[_Curve], p: EpipolarParams, shape) -> dict[str, np.ndarray]:
+    """Every (curve, row) crossing: sub-pixel column, angle to the row, sigma."""
+    cols = {k: [] for k in ("curve", "row", "x", "theta", "sigma_x", "t")}
+    k = p.tangent_half_window
+    for ci, cv in enumerate(curves):
+        rows = cv.pts[:, 1].astype(np.int64)
+        n = len(rows)
+        brk = np.flatnonzero(np.diff(rows) != 0) + 1
+        starts = np.concatenate([[0], brk])
+        stops = np.concatenate([brk, [n]])
+        mid = (starts + stops - 1) // 2
+        half = (stops - starts) // 2 + k
+        a = np.maximum(mid - half, 0)
+        z = np.minimum(mid + half, n - 1)
+        q = cv.sub - cv.sub[0]
+        cs = lambda v: np.concatenate([[0.0], np.cumsum(v)])  # noqa: E731
+        sx, sy = cs(q[:, 0]), cs(q[:, 1])
+        sxx, sxy, syy = cs(q[:, 0] ** 2), cs(q[:, 0] * q[:, 1]), cs(q[:, 1] ** 2)
+        cnt = (z - a + 1).astype(np.float64)
+        mx = (sx[z + 1] - sx[a]) / cnt
+        my = (sy[z + 1] - sy[a]) / cnt
+        cxx = (sxx[z + 1] - sxx[a]) / cnt - mx ** 2
+        cxy = (sxy[z + 1] - sxy[a]) / cnt - mx * my
+        cyy = (syy[z + 1] - syy[a]) / cnt - my ** 2
+        phi = 0.5 * np.arctan2(2 * cxy, cxx - cyy)
+        tx, ty = np.cos(phi), np.sin(phi)
+        lam2 = np.maximum(0.5 * (cxx + cyy) - np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy ** 2), 0.0)
+        theta = np.arctan2(np.abs(ty), np.abs(tx))
+        good = (cnt >= 3) & (np.abs(ty) > 1e-9)
+        y = rows[mid].astype(np.float64)
+        x = np.where(good, mx + cv.sub[0, 0] + (y - my - cv.sub[0, 1]) * tx / np.where(good, ty, 1.0),
+                     np.nan)
+        good &= ((x >= p.border_px) & (x <= shape[1] - 1 - p.border_px)
+                 & (y >= p.border_px) & (y <= shape[0] - 1 - p.border_px))
+        sigma_n = np.sqrt(p.sigma_normal_px ** 2 + lam2 / cnt)
+        good &= np.sqrt(lam2) <= p.max_sigma_normal_px
+        sigma_x = sigma_n / np.maximum(np.sin(theta), 1e-6)
+        # along-curve coordinate of the crossing: its index (monotone along the curve)
+        cols["curve"].append(np.full(int(good.sum()), ci))
+        cols["row"].append(rows[mid][good])
+        cols["x"].append(x[good])
+        cols["theta"].append(theta[good])
+        cols["sigma_x"].append(sigma_x[good])
+        cols["t"].append(mid[good].astype(np.float64))
+    dtypes = {"curve": np.int64, "row": np.int64}
+    return {c: (np.concatenate(v).astype(dtypes.get(c, np.float64)) if v
+                else np.zeros(0, dtypes.get(c, np.float64))) for c, v in cols.items()}
+
+
+# --------------------------------------------------------------------------
+# 4. matching
+# --------------------------------------------------------------------------
+
+
+@dataclass
+class _Cand:
+    li: int
+    rj: int
+    il: np.ndarray        # left crossing ids of the inlier matches
+    ir: np.ndarray        # right crossing ids
+    d: np.ndarray         # measured disparity, px
+    d_model: np.ndarray   # model disparity, px
+    sigma_d: np.ndarray   # px
+
+    @property
+    def weight(self) -> int:
+        return len(self.il)
+
+
+def _pairs_same_row(rows_l: np.ndarray, idx_l: np.ndarray, rows_r: np.ndarray, idx_r: np.ndarray):
+    """All (left id, right id) with equal rows."""
+    o = np.argsort(rows_r, kind="stable")
+    rs, ids = rows_r[o], idx_r[o]
+    lo = np.searchsorted(rs, rows_l, "left")
+    hi = np.searchsorted(rs, rows_l, "right")
+    cnt = hi - lo
+    li = np.repeat(idx_l, cnt)
+    start = np.repeat(lo, cnt)
+    within = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    return li, ids[start + within]
+
+
+def _fit_pair(xl, xr, il, ir, fb, p: EpipolarParams, rng, max_models: int = 3) -> list[_Cand]:
+    """Disparity models of one (left curve, right curve) pairing.
+
+    Sequential: a model is fitted, its matches removed, and the rest tried
+    again, so a curve that is two conductors at different depths in one
+    view (collinear there, apart in the other) yields one model each."""
+    d = xl["x"][il] - xr["x"][ir]
+    dmin, dmax = fb / p.max_depth_m, fb / p.min_depth_m
+    keep = (d >= dmin) & (d <= dmax)
+    il, ir, d = il[keep], ir[keep], d[keep]
+    theta = 0.5 * (xl["theta"][il] + xr["theta"][ir])
+    sd = np.sqrt(xl["sigma_x"][il] ** 2 + xr["sigma_x"][ir] ** 2
+                 + (p.row_misalignment_px / np.maximum(np.tan(theta), 1e-6)) ** 2)
+    tol = np.maximum(p.match_tol_px, p.match_nsigma * sd)
+    x0, y0 = xl["x"][il], xl["row"][il].astype(np.float64)
+    A = np.column_stack([(x0 - x0.mean()) / 100.0, (y0 - y0.mean()) / 100.0, np.ones(len(d))]) \
+        if len(d) else np.zeros((0, 3))
+    t = xl["t"][il]
+    avail = np.ones(len(d), bool)
+    out = []
+    for _ in range(max_models):
+        idx = np.flatnonzero(avail)
+        n_rows = len(np.unique(xl["row"][il[idx]]))
+        if n_rows < p.min_match_rows:
+            break
+        found = _one_model(d, t, tol, sd, A, idx, p, rng)
+        if found is None:
+            break
+        sel, model, res = found
+        # one match per crossing: the smallest residual wins
+        o = np.argsort(res, kind="stable")
+        sel, model = sel[o], model[o]
+        _, first = np.unique(il[sel], return_index=True)
+        sel, model = sel[first], model[first]
+        _, first = np.unique(ir[sel], return_index=True)
+        sel, model = sel[first], model[first]
+        o = np.argsort(sel)
+        sel, model = sel[o], model[o]
+        if len(sel) < p.min_match_rows or len(sel) < p.min_inlier_frac * n_rows:
+            break
+        out.append(_Cand(int(xl["curve"][il[0]]), int(xr["curve"][ir[0]]), il[sel], ir[sel],
+                         d[sel], model, sd[sel]))
+        # its crossings are taken: no other model of this pairing may use them
+        avail &= ~np.isin(il, il[sel]) & ~np.isin(ir, ir[sel])
+    return out
+
+
+def _one_model(d, t, tol, sd, A, idx, p: EpipolarParams, rng):
+    """2-point RANSAC on d(t) (smooth along the curve), then reweighted
+    ``d = a x + b y + c`` (exact for a planar conductor) over ``idx``.
+    Returns (selected indices, their model disparities) or None."""
+    m = len(idx)
+    dd, tt, tl = d[idx], t[idx], tol[idx]
+    s1 = rng.integers(0, m, p.ransac_iters)
+    s2 = rng.integers(0, m, p.ransac_iters)
+    dt = tt[s2] - tt[s1]
+    slope = np.where(dt != 0, (dd[s2] - dd[s1]) / np.where(dt != 0, dt, 1.0), 0.0)
+    pred = dd[s1][:, None] + slope[:, None] * (tt[None, :] - tt[s1][:, None])
+    score = (np.abs(dd[None, :] - pred) < tl[None, :]).sum(axis=1)
+    best = int(np.argmax(score))
+    inl = np.abs(dd - pred[best]) < tl
+    model = pred[best]
+    for _ in range(4):
+        if inl.sum() < 3:
+            return None
+        w = 1.0 / sd[idx][inl]
+        coef, *_ = np.linalg.lstsq(A[idx][inl] * w[:, None], dd[inl] * w, rcond=1e-8)
+        model = A[idx] @ coef
+        inl = np.abs(dd - model) < tl
+    sel = np.flatnonzero(inl)
+    return idx[sel], model[sel], np.abs(dd - model)[sel]
+
+
+def _order_conflict(a: _Cand, b: _Cand, xl, xr, frac: float) -> tuple[bool, np.ndarray, np.ndarray]:
+    """Do a and b swap left-right order on their shared rows? Also the
+    swapped matches (index into a's and b's arrays)."""
+    ra, rb = xl["row"][a.il], xl["row"][b.il]
+    common, ia, ib = np.intersect1d(ra, rb, assume_unique=False, return_indices=True)
+    if len(common) == 0:
+        return False, np.zeros(0, np.int64), np.zeros(0, np.int64)
+    sl = np.sign(xl["x"][a.il[ia]] - xl["x"][b.il[ib]])
+    sr = np.sign(xr["x"][a.ir[ia]] - xr["x"][b.ir[ib]])
+    bad = sl != sr
+    return bool(bad.mean() > frac), ia[bad], ib[bad]
+
+
+def _best_set(weights: list[int], conflict: np.ndarray, max_nodes: int = 50000) -> list[int]:
+    """Maximum-weight conflict-free subset (branch and bound, greedy fallback)."""
+    n = len(weights)
+    order = sorted(range(n), key=lambda i: -weights[i])
+    w = np.array([weights[i] for i in order], dtype=np.int64)
+    conf = conflict[np.ix_(order, order)]
+    suffix = np.concatenate([np.cumsum(w[::-1])[::-1], [0]])
+    best = [0, []]
+    nodes = [0]
+
+    def rec(i, chosen, blocked, total):
+        nodes[0] += 1
+        if total > best[0]:
+            best[0], best[1] = total, list(chosen)
+        if i == n or total + suffix[i] <= best[0] or nodes[0] > max_nodes:
+            return
+        if not blocked[i]:
+            chosen.append(i)
+            rec(i + 1, chosen, blocked | conf[i], total + int(w[i]))
+            chosen.pop()
+        rec(i + 1, chosen, blocked, total)
+
+    rec(0, [], np.zeros(n, bool), 0)
+    return sorted(order[i] for i in best[1])
+
+
+def _match(xl, xr, fb, p: EpipolarParams):
+    stats = {"dropped_angle": 0, "candidates": 0, "pairings": 0, "ambiguous": 0,
+             "order_swaps": 0, "ambiguous_alternative": 0}
+    min_th = math.radians(p.min_crossing_angle_deg)
+    okl = np.flatnonzero(xl["theta"] >= min_th)
+    okr = np.flatnonzero(xr["theta"] >= min_th)
+    stats["dropped_angle"] = int(len(xl["row"]) - len(okl))
+    rng = np.random.default_rng(p.seed)
+    cands: list[_Cand] = []
+    for li in np.unique(xl["curve"][okl]):
+        sl = okl[xl["curve"][okl] == li]
+        for rj in np.unique(xr["curve"][okr]):
+            sr = okr[xr["curve"][okr] == rj]
+            a, b = _pairs_same_row(xl["row"][sl], sl, xr["row"][sr], sr)
+            if len(a) < p.min_match_rows:
+                continue
+            cands.extend(_fit_pair(xl, xr, a, b, fb, p, rng))
+    stats["candidates"] = len(cands)
+    if not cands:
+        return [], stats
+    n = len(cands)
+    conflict = np.zeros((n, n), bool)
+    for i in range(n):
+        for j in range(i + 1, n):
+            a, b = cands[i], cands[j]
+            clash = (np.intersect1d(a.il, b.il).size > 0 or np.intersect1d(a.ir, b.ir).size > 0)
+            if not clash:
+                clash = _order_conflict(a, b, xl, xr, p.ordering_violation_frac)[0]
+            conflict[i, j] = conflict[j, i] = clash
+    chosen_idx = _best_set([c.weight for c in cands], conflict)
+    chosen = [cands[i] for i in chosen_idx]
+    stats["pairings"] = len(chosen)
+    keep = [np.ones(c.weight, bool) for c in chosen]
+    # Uniqueness at curve level: a rejected candidate that only one chosen
+    # candidate excludes is an equally consistent alternative for the rows
+    # both explain (a line seen in one view beside its neighbour, a ghost):
+    # those rows have no unique depth. One excluded also by others (the
+    # shifted pairings of an array) was ruled out by the assignment.
+    n_alt = 0
+    for j in set(range(n)) - set(chosen_idx):
+        by = [k for k, i in enumerate(chosen_idx) if conflict[i, j]]
+        if len(by) == 1:
+            k = by[0]
+            shared = np.isin(xl["row"][chosen[k].il], xl["row"][cands[j].il])
+            n_alt += int((shared & keep[k]).sum())
+            keep[k] &= ~shared
+    stats["ambiguous_alternative"] = n_alt
+    # rows where two chosen pairings swap order are ambiguous
+    for i in range(len(chosen)):
+        for j in range(i + 1, len(chosen)):
+            _, ia, ib = _order_conflict(chosen[i], chosen[j], xl, xr, 1.0)
+            keep[i][ia] = False
+            keep[j][ib] = False
+    stats["order_swaps"] = int(sum((~k).sum() for k in keep))
+    # left-right check: no other crossing where the model says the match is
+    for c, k in zip(chosen, keep):
+        rows = xl["row"][c.il]
+        tol = np.maximum(p.match_tol_px, p.match_nsigma * c.sigma_d)
+        pred_r = xl["x"][c.il] - c.d_model
+        pred_l = xr["x"][c.ir] + c.d_model
+        amb = _other_near(xr, rows, pred_r, c.ir, tol) | _other_near(xl, rows, pred_l, c.il, tol)
+        stats["ambiguous"] += int((amb & k).sum())
+        k &= ~amb
+    out = []
+    for c, k in zip(chosen, keep):
+        if k.sum() >= p.min_match_rows:
+            out.append(_Cand(c.li, c.rj, c.il[k], c.ir[k], c.d[k], c.d_model[k], c.sigma_d[k]))
+    return out, stats
+
+
+def _other_near(xs, rows, pred, own, tol) -> np.ndarray:
+    """(M,) bool: another crossing of the same row within tol of pred."""
+    a, b = _pairs_same_row(rows, np.arange(len(rows)), xs["row"], np.arange(len(xs["row"])))
+    hit = (b != own[a]) & (np.abs(xs["x"][b] - pred[a]) < tol[a])
+    out = np.zeros(len(rows), bool)
+    out[a[hit]] = True
+    return out
+
+
+# --------------------------------------------------------------------------
+# 5-7. triangulation, conductors, catenaries
+# --------------------------------------------------------------------------
+
+
+def _cat_h(s, c, m, k):
+    if abs(k) < 1e-9:
+        return c + m * s + 0.5 * k * math.sqrt(1 + m * m) * s * s
+    return c + (np.cosh(np.clip(k * s + math.asinh(m), -700, 700)) - math.sqrt(1 + m * m)) / k
+
+
+def _frame(pts, w, up, sig):
+    """Plane axes (origin, along, up, known) of a fragment."""
+    c = (pts * w[:, None]).sum(0) / w.sum()
+    q = pts - c
+    if up is not None:
+        qh = q - np.outer(q @ up, up)
+        _, vecs = np.linalg.eigh((qh * w[:, None]).T @ qh)
+        u = vecs[:, -1]
+        u = u - (u @ up) * up
+        u /= np.linalg.norm(u)
+        v, known = up, True
+    else:
+        _, vecs = np.linalg.eigh((q * w[:, None]).T @ q)
+        u = vecs[:, 2]
+        v, known = _sag_direction(q, u, c, sig), False
+    if u[0] < 0:
+        u = -u
+    return c, u, v, known
+
+
+def _sag_direction(q, u, centroid, sig):
+    """In-plane vertical without a known up: the direction of the sag.
+
+    The depth noise lies along the viewing ray, so an unweighted plane of best
+    fit would contain the ray. Instead, across the line, ``e1`` (perpendicular
+    to the ray: the image's across-line direction, precise) and ``e2`` (along
+    the ray, noisy) get a weighted quadratic each; the sag direction is their
+    significant curvature, else ``e1``."""
+    ray = centroid / np.linalg.norm(centroid)
+    e1 = np.cross(ray, u)
+    if np.linalg.norm(e1) < 1e-9:
+        e1 = np.cross([1.0, 0.0, 0.0], u)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(u, e1)
+    s = q @ u
+    ss = max(float(np.ptp(s)), 1e-6)
+    A = np.column_stack([np.ones_like(s), s / ss, (s / ss) ** 2])
+    curv = []
+    for e, sd in ((e1, np.ones(len(s))), (e2, sig)):
+        wt = 1.0 / np.maximum(sd, 1e-6)
+        y = q @ e
+        coef, *_ = np.linalg.lstsq(A * wt[:, None], y * wt, rcond=None)
+        res = (y - A @ coef) * wt
+        dof = max(len(s) - 3, 1)
+        cov = np.linalg.pinv((A * wt[:, None]).T @ (A * wt[:, None])) * max(float(res @ res) / dof, 1.0)
+        se = math.sqrt(max(cov[2, 2], 0.0))
+        curv.append(coef[2] if abs(coef[2]) > 3 * se else 0.0)
+    if curv == [0.0, 0.0]:
+        return e1 if e1[1] <= 0 else -e1      # straight: image across-line, up-ish
+    v = curv[0] * e1 + curv[1] * e2            # a hanging conductor curves upwards
+    return v / np.linalg.norm(v)
+
+
+def _curve_distance(p, origin, u, v, params):
+    c, m, k = params
+    q = p - origin
+    s, h = q @ u, q @ v
+    e = q - np.outer(s, u) - np.outer(h, v)
+    dh = h - _cat_h(s, c, m, k)
+    slope = _cat_slope(s, m, k)
+    return np.sqrt((e ** 2).sum(1) + (dh / np.sqrt(1 + slope ** 2)) ** 2)
+
+
+def _cat_slope(s, m, k):
+    return np.sinh(np.clip(k * s + math.asinh(m), -700, 700))
+
+
+def _fit_catenary(s, h, w):
+    """Weighted Gauss-Newton for (c, m, k); start from a parabola."""
+    ss = max(float(np.ptp(s)), 1e-6)
+    A = np.column_stack([np.ones_like(s), s / ss, (s / ss) ** 2])
+    sw = np.sqrt(w)
+    coef, *_ = np.linalg.lstsq(A * sw[:, None], h * sw, rcond=None)
+    c, m, q = coef[0], coef[1] / ss, coef[2] / ss ** 2
+    x = np.array([c, m, 2 * q / math.sqrt(1 + m * m)])
+    for _ in range(8):
+        r = h - _cat_h(s, *x)
+        J = np.empty((len(s), 3))
+        for j, step in enumerate((1e-4, 1e-6, 1e-7)):
+            xp = x.copy()
+            xp[j] += step
+            J[:, j] = (_cat_h(s, *xp) - _cat_h(s, *x)) / step
+        dx, *_ = np.linalg.lstsq(J * sw[:, None], r * sw, rcond=None)
+        x = x + dx
+        if np.all(np.abs(dx) < np.array([1e-6, 1e-8, 1e-9])):
+            break
+    return tuple(float(v) for v in x)
+
+
+def _fit_fragment(pts, sig, up, p: EpipolarParams):
+    """Robust catenary of one conductor's points. Returns (fit tuple, inliers)."""
+    w = 1.0 / np.maximum(sig, 1e-3) ** 2
+    inl = np.ones(len(pts), bool)
+    fit = None
+    for _ in range(5):
+        if inl.sum() < 5:
+            return None, inl
+        origin, u, v, known = _frame(pts[inl], w[inl], up, sig[inl])
+        q = pts[inl] - origin
+        params = _fit_catenary(q @ u, q @ v, w[inl])
+        r = _curve_distance(pts, origin, u, v, params)
+        scale = max(p.fit_floor_m, 1.4826 * float(np.median(r[inl])))
+        # far points are noisier: their own sigma widens the gate, up to 4x
+        rel = np.clip(sig / float(np.median(sig[inl])), 1.0, 4.0)
+        new = r < p.fit_nsigma * scale * rel
+        fit = (origin, u, v, known, params)
+        if np.array_equal(new, inl):
+            break
+        inl = new
+    return fit, inl
+
+
+def _triangulate_and_fit(matches, xl, f, cx, cy, b, up, p: EpipolarParams, stats):
+    frags = []
+    for c in matches:
+        x = xl["x"][c.il]
+        y = xl["row"][c.il].astype(np.float64)
+        z = f * b / c.d
+        pts = np.column_stack([(x - cx) * z / f, (y - cy) * z / f, z])
+        sig = z ** 2 * c.sigma_d / (f * b)
+        frags.append({"pts": pts, "sig": sig, "px": np.column_stack([x, y]), "d": c.d,
+                      "th": xl["theta"][c.il]})
+    # fit; a fragment's outliers that are a conductor of their own (two
+    # conductors joined in the image and matched with one model) are split off
+    queue = [(fr, 0) for fr in frags]
+    frags, fits = [], []
+    n_split = 0
+    while queue:
+        fr, depth = queue.pop(0)
+        fit, inl = _fit_fragment(fr["pts"], fr["sig"], up, p)
+        if fit is None:
+            continue
+        out = ~inl
+        if (depth < 3 and out.sum() >= max(p.min_conductor_points, 0.2 * len(inl))
+                and not _overlap({"pts": fr["pts"][inl]}, {"pts": fr["pts"][out]}, fit)):
+            queue.append(({k: v[~inl] for k, v in fr.items()}, depth + 1))
+            n_split += 1
+            fr = {k: v[inl] for k, v in fr.items()}
+            inl = np.ones(len(fr["pts"]), bool)
+        frags.append(fr)
+        fits.append((fit, inl))
+    stats["split"] = n_split
+    # merge fragments lying on each other's catenary (a conductor broken in the image)
+    merged = True
+    while merged and len(frags) > 1:
+        merged = False
+        for i in range(len(frags)):
+            for j in range(i + 1, len(frags)):
+                if fits[i][0] is None or fits[j][0] is None:
+                    continue
+                if (_on_curve(frags[j], fits[i][0], p) and _on_curve(frags[i], fits[j][0], p)
+                        and not _overlap(frags[i], frags[j], fits[i][0])):
+                    frags[i] = {k: np.concatenate([frags[i][k], frags[j][k]]) for k in frags[i]}
+                    del frags[j], fits[j]
+                    fits[i] = _fit_fragment(frags[i]["pts"], frags[i]["sig"], up, p)
+                    merged = True
+                    break
+            if merged:
+                break
+    stats["fragments"] = len(frags)
+    keep = []
+    n_out = 0
+    for fr, (fit, inl) in zip(frags, fits):
+        if fit is None:
+            continue
+        origin, u, v, known, params = fit
+        s = (fr["pts"][inl] - origin) @ u
+        if inl.sum() < p.min_conductor_points or np.ptp(s) < p.min_conductor_length_m:
+            continue
+        n_out += int((~inl).sum())
+        keep.append((fr, inl, origin, u, v, known, params, s))
+    stats["fit_outliers"] = n_out
+    keep.sort(key=lambda k: (float(np.median(k[0]["px"][k[1], 1])), float(np.median(k[0]["px"][k[1], 0]))))
+    lines, cols = [], {k: [] for k in ("pts", "sig", "px", "d", "th", "id")}
+    for lid, (fr, inl, origin, u, v, known, params, s) in enumerate(keep):
+        c_, m_, k_ = params
+        s0, s1 = float(s.min()), float(s.max())
+        grid = np.linspace(s0, s1, 201)
+        hg = _cat_h(grid, c_, m_, k_)
+        chord = hg[0] + (hg[-1] - hg[0]) * (grid - s0) / max(s1 - s0, 1e-12)
+        r = _curve_distance(fr["pts"][inl], origin, u, v, params)
+        lines.append(CatenaryFit(lid, origin, u, v, c_, m_, k_, s0, s1,
+                                 float(np.max(chord - hg)), float(np.sqrt(np.mean(r ** 2))),
+                                 int(inl.sum()), known))
+        for key in ("pts", "sig", "px", "d", "th"):
+            cols[key].append(fr[key][inl])
+        cols["id"].append(np.full(int(inl.sum()), lid, np.int64))
+    if not lines:
+        z3 = np.zeros((0, 3))
+        return LineReconstruction(z3, np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 2)),
+                                  np.zeros(0), np.zeros(0), (), stats)
+    cat = {k: np.concatenate(v) for k, v in cols.items()}
+    return LineReconstruction(cat["pts"], cat["id"], cat["sig"], cat["px"], cat["d"], cat["th"],
+                              tuple(lines), stats)
+
+
+def _overlap(fa, fb, fit) -> bool:
+    """Do two fragments cover the same stretch of span (then they are two
+    conductors side by side, not one broken in the image)?"""
+    origin, u = fit[0], fit[1]
+    sa, sb = (fa["pts"] - origin) @ u, (fb["pts"] - origin) @ u
+    lo = max(np.percentile(sa, 5), np.percentile(sb, 5))
+    hi = min(np.percentile(sa, 95), np.percentile(sb, 95))
+    shorter = min(np.ptp(sa), np.ptp(sb))
+    return bool(hi - lo > 0.2 * shorter)
+
+
+def _on_curve(fr, fit, p: EpipolarParams) -> bool:
+    origin, u, v, known, params = fit
+    r = _curve_distance(fr["pts"], origin, u, v, params)
+    tol = np.maximum(p.merge_tol_m, 3.0 * fr["sig"])
+    return bool(np.mean(r < tol) >= 0.8)
+
+
+def up_vector_cam(R_ned_cam: np.ndarray) -> np.ndarray:
+    """World up in a camera frame, for ``up_cam``.
+
+    :param R_ned_cam: (3, 3) float64 rotation taking rectified-camera vectors
+        into NED (pose R_ned_body @ rig R_body_rect).
+    :returns: (3,) float64 unit vector, camera frame (NED up is -z)."""
+    R = check_shape(R_ned_cam, [3, 3], "R_ned_cam")
+    return R.T @ np.array([0.0, 0.0, -1.0])
+
+
+@hookimpl
+def clearance_register_line_reconstructors() -> list[BackendSpec]:
+    return [BackendSpec(LINE_RECONSTRUCTOR, "epipolar", EpipolarLineReconstructor,
+                        "rectified-row matching of centrelines with ordering, disparity "
+                        "continuity, left-right check and crossing-angle gate; catenary fits")]

@@ -1,0 +1,553 @@
+"""Classical power line detector (OpenCV + numpy, no trained weights).
+
+Built for what a conductor looks like in a UAV photo, not for edges:
+
+1. **Ridge filter.** Multi-scale Hessian of the gray image at the expected
+   conductor half-widths ``sigmas_px`` (px at a 649-px diagonal, scaled with
+   the image). The sigma^2-normalised response of a bar of width w peaks at
+   sigma = w / 2. Conductors are dark against sky and dark *or* bright
+   against ground, so both polarities are scored: ``sigma^2 (max(+-l, 0) -
+   |l_small|)`` with l the Hessian eigenvalue of largest magnitude (curvature
+   across the line) and l_small the other (none along it).
+2. **Edges and side lobes rejected.** Next to a step edge the intensity
+   curves too, but there the gradient is large while on a line's axis it
+   vanishes: ``edge_weight * sigma |grad|`` is subtracted (weight 1 cancels
+   a step edge's lobe exactly). A line's flanks curve the other way (side
+   lobes of opposite polarity, about 0.45 of the peak): a response counts
+   only where the opposite polarity is not stronger within 2 sigma + 1.
+3. **Orientation coherence.** The structure tensor integrated over a few
+   conductor widths is one-directional along a conductor and isotropic in
+   foliage or gravel; the response is weighted by its coherence
+   ``(t1 - t2) / (t1 + t2)``. The same filter runs on the chroma channel
+   (max - min of B, G, R), dark lines only: conductors are bare, achromatic
+   metal, so against foliage or soil of similar brightness they are still
+   a low-chroma line; per pixel the stronger of the two responses is kept.
+4. **Centrelines.** Non-maximum suppression across the ridge direction and
+   a minimum response (``contrast``) give 1-px ridge pixels.
+5. **Grouping.** Probabilistic Hough per orientation bin (only ridge pixels
+   whose own direction agrees with the bin vote, so clutter of random
+   orientation cannot line up by chance) finds near-straight segments;
+   collinear segments (angle and offset within a conductor width) are
+   merged; the ridge pixels along a merged line (same direction, within the
+   offset) are fitted with a quadratic across it (a sagging span). Its width
+   is the half-maximum width of its median cross profile.
+6. **Clutter rejection.** Confidence = supported length / (``full_length`` x
+   diagonal) (capped at 1: conductors cross much of the frame, clutter is
+   short) x ``1 - exp(-median response / contrast_ref)`` (faint texture
+   ridges score low) x a Gaussian in the angle to the dominant direction of
+   the long lines (``parallel_deg``: conductors run nearly parallel). A
+   weaker line parallel to a stronger one inside its band is dropped (the
+   same conductor seen twice).
+7. **Output.** Each line is drawn as a band of its measured width valued by
+   its confidence (the probability map); lines of at least
+   ``centre_confidence`` are drawn 1 px wide and thinned
+   (``cv2.ximgproc.thinning``) into the centreline mask.
+
+Images above ``work_diag_px`` are processed downscaled and the lines scaled
+back, so a 1280x960 frame costs about what a 640x480 one does.
+
+Tuning record (PLD-UAV, Zhang et al. 2019; both subsets, ODS-F of the
+outline maps): only ``contrast_ref`` and ``full_length`` were swept
+(contrast_ref 4 / 8 / 16 / 32 x full_length 0.25 / 0.4 / 0.6 / 0.9); the
+ranking of the settings agreed on PLDU and PLDM. The other values are the
+physical choices written next to them, set once and not swept.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from clearance_engine.backends import LINE_DETECTOR, BackendSpec
+from clearance_engine.errors import ShapeError
+from clearance_engine.hookspecs import hookimpl
+
+REF_DIAG_PX = 649.0     # diagonal of a 540x360 PLD-UAV photo: the unit of the px values below
+
+
+@dataclass(frozen=True)
+class ClassicalParams:
+    """Parameters; ``*_px`` values are px at a 649-px image diagonal and scale
+    with the diagonal of the processed image.
+
+    work_diag_px:    images larger than this are processed downscaled to it.
+    sigmas_px:       Hessian scales = expected conductor half-widths.
+    edge_weight:     how much gradient (step-edge evidence) cancels ridge.
+    coherence_px:    structure tensor integration scale.
+    contrast:        minimum ridge response (gray levels) of a ridge pixel;
+                     a line of contrast A gives about 0.48 A at its scale.
+    contrast_ref:    median ridge response along a line at which its
+                     contrast term is 1 - 1/e (weak texture ridges score low).
+    min_length:      shortest Hough segment, fraction of the diagonal.
+    max_gap:         largest gap bridged in a segment, fraction of the diagonal.
+    merge_angle_deg: collinear segments merge within this angle ...
+    merge_offset_px: ... and this perpendicular offset.
+    full_length:     supported length (fraction of the diagonal) that gives
+                     confidence 1; conductors cross the frame.
+    parallel_deg:    angular spread of a conductor family (perspective and
+                     several spans); farther lines are down-weighted.
+    min_half_width_px: narrowest drawn half band.
+    centre_confidence: lines at least this confident go into the centreline
+                     mask (all go into the probability map).
+    bin_deg:         orientation bin of the Hough voting.
+    max_half_width_px: widest conductor half width measured.
+    chroma_weight:   weight of the chroma (max - min of B, G, R) channel, on
+                     which a grey conductor is a dark line; 0 = gray only.
+    """
+
+    work_diag_px: float = 800.0
+    sigmas_px: tuple[float, ...] = (1.0, 1.6, 2.5, 4.0)
+    edge_weight: float = 1.0
+    coherence_px: float = 4.0
+    contrast: float = 4.0
+    contrast_ref: float = 16.0
+    min_length: float = 0.08
+    max_gap: float = 0.02
+    merge_angle_deg: float = 2.0
+    merge_offset_px: float = 2.5
+    full_length: float = 0.4
+    parallel_deg: float = 12.0
+    min_half_width_px: float = 0.5
+    centre_confidence: float = 0.5
+    bin_deg: float = 10.0
+    max_half_width_px: float = 8.0
+    chroma_weight: float = 1.0
+
+
+@dataclass
+class DetectedLine:
+    """One conductor hypothesis in image px (x right, y down).
+
+    points_px:  (M, 2) float64 polyline (x, y) along the fitted centreline.
+    half_width_px: float, px, half the estimated conductor width.
+    confidence: float in [0, 1].
+    angle_rad:  float, direction in [0, pi).
+    """
+
+    points_px: np.ndarray
+    half_width_px: float
+    confidence: float
+    angle_rad: float
+
+
+def _check_image(image: np.ndarray) -> None:
+    if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3 \
+            or image.dtype != np.uint8:
+        raise ShapeError(f"image must be (H, W, 3) uint8 BGR, got "
+                         f"{getattr(image, 'shape', None)} {getattr(image, 'dtype', None)}")
+
+
+def ridge_response(gray: np.ndarray, sigmas: tuple[float, ...], edge_weight: float,
+                   dark_only: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Multi-scale line response, dark and bright lines alike.
+
+    :param gray: (H, W) float32 gray levels 0..255.
+    :param sigmas: scales in px.
+    :param dark_only: score only lines darker than their surround.
+    :returns: ``(response, normal_angle, best_sigma)``: (H, W) float32 each;
+        response in gray levels, normal_angle (rad) the direction across the
+        line, best_sigma (px) the scale of the strongest response.
+    """
+    best = np.zeros(gray.shape, np.float32)
+    hxx = np.zeros(gray.shape, np.float32)
+    hxy = np.zeros(gray.shape, np.float32)
+    hyy = np.zeros(gray.shape, np.float32)
+    best_sigma = np.full(gray.shape, sigmas[0], np.float32)
+    for s in sigmas:
+        g = cv2.GaussianBlur(gray, (0, 0), s)
+        # 3x3 Sobel kernels are 4x (second) and 8x (first) the derivatives
+        dxx = cv2.Sobel(g, cv2.CV_32F, 2, 0, ksize=3, scale=0.25)
+        dyy = cv2.Sobel(g, cv2.CV_32F, 0, 2, ksize=3, scale=0.25)
+        dxy = cv2.Sobel(g, cv2.CV_32F, 1, 1, ksize=3, scale=0.25)
+        gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+        gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
+        # eigenvalues h +- disc: the larger magnitude one is h + sign(h) disc,
+        # so |l_big| - |l_small| = 2 min(|h|, disc), of the sign of h
+        h = 0.5 * (dxx + dyy)
+        disc = cv2.sqrt(0.25 * (dxx - dyy) ** 2 + dxy * dxy)
+        r = (2.0 * s * s) * np.minimum(np.abs(h), disc) - edge_weight * s * cv2.magnitude(gx, gy)
+        np.maximum(r, 0, out=r)
+        dark = np.where(h > 0, r, 0).astype(np.float32)       # dark line: curves up across
+        bright = np.zeros_like(dark) if dark_only else r - dark
+        # a line's flanks curve the other way (side lobes, ~0.45 of the
+        # peak): a response counts only where the opposite polarity is not
+        # stronger nearby (square window: separable, fast)
+        rad = int(math.ceil(2 * s + 1))
+        ker = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * rad + 1, 2 * rad + 1))
+        r = np.where(dark >= cv2.dilate(bright, ker), dark, 0)
+        np.maximum(r, np.where(bright >= cv2.dilate(dark, ker), bright, 0), out=r)
+        take = r > best
+        best[take] = r[take]
+        hxx[take] = dxx[take]
+        hxy[take] = dxy[take]
+        hyy[take] = dyy[take]
+        best_sigma[take] = s
+    # across-line direction: eigenvector (dxy, l - dxx) of the larger |eigenvalue|
+    h = 0.5 * (hxx + hyy)
+    disc = np.sqrt(0.25 * (hxx - hyy) ** 2 + hxy * hxy)
+    lam = h + np.where(h >= 0, disc, -disc)
+    normal = np.arctan2(lam - hxx, hxy)
+    normal = np.where(np.abs(hxy) < 1e-9, np.where(np.abs(hxx) >= np.abs(hyy), 0.0, np.pi / 2),
+                      normal)
+    return best, normal.astype(np.float32), best_sigma
+
+
+def coherence(gray: np.ndarray, sigma_int: float) -> np.ndarray:
+    """Structure tensor coherence (t1 - t2) / (t1 + t2), (H, W) float32 in [0, 1].
+
+    :param gray: (H, W) float32 image; sigma_int: px, integration scale.
+    """
+    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
+    jxx = cv2.GaussianBlur(gx * gx, (0, 0), sigma_int)
+    jyy = cv2.GaussianBlur(gy * gy, (0, 0), sigma_int)
+    jxy = cv2.GaussianBlur(gx * gy, (0, 0), sigma_int)
+    num = np.sqrt((jxx - jyy) ** 2 + 4 * jxy ** 2)
+    return (num / (jxx + jyy + 1e-6)).astype(np.float32)
+
+
+def ridge_nms(response: np.ndarray, normal: np.ndarray, threshold: float,
+              radius: np.ndarray | float = 1.0) -> np.ndarray:
+    """1-px ridge pixels: maxima across the line above ``threshold``.
+
+    A pixel survives when no pixel along its normal within ``radius`` px
+    (per pixel: 2 x its best scale, the closest two ridges can be told apart
+    at that scale) responds more; this also removes the faint ghost ridges
+    a strong line leaves beside it.
+
+    :param response: (H, W) float32; normal: (H, W) float32 rad across the line.
+    :param radius: (H, W) or scalar, px.
+    :returns: (H, W) bool.
+    """
+    h, w = response.shape
+    ys, xs = np.nonzero(response > threshold)
+    r = response[ys, xs]
+    c, s_ = np.cos(normal[ys, xs]), np.sin(normal[ys, xs])
+    rad = np.broadcast_to(np.asarray(radius, np.float32), response.shape)[ys, xs]
+    ok = np.ones(ys.size, bool)
+    for step in range(1, int(math.ceil(float(rad.max(initial=1.0)))) + 1):
+        active = ok & (rad >= step)
+        if not active.any():
+            break
+        for sgn in (1, -1):
+            ny = np.clip(np.rint(ys + sgn * step * s_).astype(np.int64), 0, h - 1)
+            nx = np.clip(np.rint(xs + sgn * step * c).astype(np.int64), 0, w - 1)
+            # strict on one side so a flat top keeps exactly one pixel
+            nb = response[ny, nx]
+            beaten = (nb > r) if sgn == 1 else (nb >= r)
+            ok &= ~(active & beaten & ~((ny == ys) & (nx == xs)))
+    out = np.zeros((h, w), bool)
+    out[ys[ok], xs[ok]] = True
+    return out
+
+
+def _segments(mask: np.ndarray, direction: np.ndarray, diag: float, p: ClassicalParams
+              ) -> np.ndarray:
+    """Near-straight segments, (N, 4) float64 x1, y1, x2, y2.
+
+    Probabilistic Hough per orientation bin: only ridge pixels whose own
+    direction agrees with the bin vote, so dense clutter of random
+    orientation (foliage, gravel) cannot line up by chance.
+    """
+    nbins = int(round(180.0 / p.bin_deg))
+    half = math.radians(p.bin_deg)          # window: one bin each side, overlapping
+    ys, xs = np.nonzero(mask)
+    dirs = direction[ys, xs]
+    m = np.zeros(mask.shape, np.uint8)
+    out = []
+    for b in range(nbins):
+        phi = b * math.pi / nbins
+        sel = np.abs(((dirs - phi) + math.pi / 2) % math.pi - math.pi / 2) <= half
+        if sel.sum() < p.min_length * diag * 0.5:
+            continue
+        m[:] = 0
+        m[ys[sel], xs[sel]] = 255
+        lines = cv2.HoughLinesP(m, 1, np.pi / 360,
+                                threshold=max(int(p.min_length * diag * 0.5), 5),
+                                minLineLength=p.min_length * diag, maxLineGap=p.max_gap * diag)
+        if lines is None:
+            continue
+        seg = lines.reshape(-1, 4).astype(np.float64)
+        ang = np.mod(np.arctan2(seg[:, 3] - seg[:, 1], seg[:, 2] - seg[:, 0]), np.pi)
+        da = np.abs(((ang - phi) + math.pi / 2) % math.pi - math.pi / 2)
+        out.append(seg[da <= 0.5 * math.pi / nbins])
+    return np.concatenate(out) if out else np.zeros((0, 4), np.float64)
+
+
+def _merge(segs: np.ndarray, angle_tol: float, offset_tol: float) -> list[list[int]]:
+    n = len(segs)
+    parent = list(range(n))
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    d = segs[:, 2:] - segs[:, :2]
+    ang = np.mod(np.arctan2(d[:, 1], d[:, 0]), np.pi)
+    nrm = np.stack([-np.sin(ang), np.cos(ang)], 1)
+    for i in range(n):
+        for j in range(i + 1, n):
+            da = abs(ang[i] - ang[j])
+            da = min(da, np.pi - da)
+            if da > angle_tol:
+                continue
+            # both endpoints of j close to line i and vice versa
+            oi = np.abs((segs[j].reshape(2, 2) - segs[i, :2]) @ nrm[i]).max()
+            oj = np.abs((segs[i].reshape(2, 2) - segs[j, :2]) @ nrm[j]).max()
+            if min(oi, oj) <= offset_tol:
+                parent[find(i)] = find(j)
+    groups: dict[int, list[int]] = {}
+    for i in range(n):
+        groups.setdefault(find(i), []).append(i)
+    return list(groups.values())
+
+
+def profile_half_width(gray: np.ndarray, poly: np.ndarray, max_half: float) -> float:
+    """Half the conductor width from its cross profile (half-maximum width).
+
+    :param gray: (H, W) float32 gray levels.
+    :param poly: (M, 2) float64 centreline polyline (x, y) px.
+    :param max_half: px, largest half width considered.
+    :returns: px, >= 0.5.
+    """
+    seg = np.diff(poly, axis=0)
+    seglen = np.linalg.norm(seg, axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seglen)])
+    if cum[-1] <= 0:
+        return 0.5
+    along = np.linspace(0.05, 0.95, 24) * cum[-1]
+    x = np.interp(along, cum, poly[:, 0])
+    y = np.interp(along, cum, poly[:, 1])
+    d = poly[-1] - poly[0]
+    d = d / max(np.linalg.norm(d), 1e-9)
+    nx, ny = -d[1], d[0]
+    step = 0.25
+    offs = np.arange(-3 * max_half, 3 * max_half + step / 2, step, dtype=np.float32)
+    mx = (x[:, None] + offs[None, :] * nx).astype(np.float32)
+    my = (y[:, None] + offs[None, :] * ny).astype(np.float32)
+    prof = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    prof = np.median(prof, axis=0)
+    outer = np.abs(offs) >= 2 * max_half
+    bg = float(np.median(prof[outer]))
+    centre = np.abs(offs) <= 1.5
+    dev = prof - bg
+    i0 = int(np.nonzero(centre)[0][np.argmax(np.abs(dev[centre]))])
+    peak = dev[i0]
+    if peak == 0:
+        return 0.5
+    above = np.sign(peak) * dev >= 0.5 * abs(peak)
+    lo = i0
+    while lo > 0 and above[lo - 1]:
+        lo -= 1
+    hi = i0
+    while hi < above.size - 1 and above[hi + 1]:
+        hi += 1
+    return float(np.clip(0.5 * (hi - lo + 1) * step, 0.5, max_half))
+
+
+def _suppress_duplicates(lines: list[DetectedLine], angle_tol: float, gap_px: float
+                         ) -> list[DetectedLine]:
+    """One line per conductor: a wide conductor (or one with a highlight
+    stripe) can give parallel ridges; a weaker line that runs parallel to a
+    stronger one and overlaps its band (within ``gap_px``) is dropped. The
+    stronger line keeps its centre and width (its own measurements).""" 
+    kept: list[DetectedLine] = []
+    for ln in sorted(lines, key=lambda ln: -ln.confidence):
+        absorbed = False
+        for big in kept:
+            da = abs(ln.angle_rad - big.angle_rad)
+            if min(da, math.pi - da) > angle_tol:
+                continue
+            d = big.points_px[-1] - big.points_px[0]
+            d = d / max(np.linalg.norm(d), 1e-9)
+            nrm = np.array([-d[1], d[0]])
+            along = (ln.points_px - big.points_px[0]) @ d
+            span = (big.points_px - big.points_px[0]) @ d
+            inside = (along >= span.min()) & (along <= span.max())
+            if inside.mean() < 0.5:
+                continue
+            # signed offset of ln from big's polyline at ln's samples
+            off_ln = (ln.points_px[inside] - big.points_px[0]) @ nrm
+            off_big = np.interp(along[inside], span, (big.points_px - big.points_px[0]) @ nrm)
+            off = float(np.median(off_ln - off_big))
+            if abs(off) > big.half_width_px + ln.half_width_px + gap_px:
+                continue
+            absorbed = True                 # the same conductor seen twice
+            break
+        if not absorbed:
+            kept.append(ln)
+    return kept
+
+
+class ClassicalLineDetector:
+    """Ridge + grouping power line detector; see the module docstring.
+
+    Options are the fields of :class:`ClassicalParams`.
+    """
+
+    def __init__(self, **options):
+        try:
+            self.params = replace(ClassicalParams(), **options)
+        except TypeError as exc:
+            from clearance_engine.errors import PluginError
+            raise PluginError(f"classical line detector: {exc}") from exc
+
+    # -- the LineDetector protocol ---------------------------------------
+    def detect(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Detect conductors.
+
+        :param image: (H, W, 3) uint8 BGR.
+        :returns: ``(prob, centreline)``: (H, W) float32 in [0, 1] (bands of
+            the estimated conductor width, valued by confidence) and (H, W)
+            bool 1-px centrelines.
+        """
+        lines, shape = self.detect_lines(image)
+        return render(lines, shape, self.params.centre_confidence)
+
+    def detect_lines(self, image: np.ndarray) -> tuple[list[DetectedLine], tuple[int, int]]:
+        """Conductor hypotheses in full-image px, and the image (H, W)."""
+        p = self.params
+        _check_image(image)
+        h0, w0 = image.shape[:2]
+        diag0 = math.hypot(h0, w0)
+        scale = min(1.0, p.work_diag_px / diag0)
+        img = image if scale == 1.0 else cv2.resize(
+            image, (round(w0 * scale), round(h0 * scale)), interpolation=cv2.INTER_AREA)
+        gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
+        diag = math.hypot(*gray.shape)
+        k = diag / REF_DIAG_PX
+        sigmas = tuple(s * k for s in p.sigmas_px)
+        resp, normal, best_sigma = ridge_response(gray, sigmas, p.edge_weight)
+        resp *= coherence(gray, p.coherence_px * k)
+        if p.chroma_weight > 0:
+            # conductors are bare metal, achromatic: against foliage or soil
+            # of similar brightness they still are a low-chroma line
+            chroma = (img.max(axis=2).astype(np.float32) - img.min(axis=2)) * p.chroma_weight
+            r_c, n_c, s_c = ridge_response(chroma, sigmas, p.edge_weight, dark_only=True)
+            r_c *= coherence(chroma, p.coherence_px * k)
+            take = r_c > resp
+            resp = np.where(take, r_c, resp)
+            normal = np.where(take, n_c, normal)
+            best_sigma = np.where(take, s_c, best_sigma)
+        ridge = ridge_nms(resp, normal, p.contrast, 2.0 * best_sigma)
+        direction = np.mod(normal + np.pi / 2, np.pi)
+        segs = _segments(ridge, direction, diag, p)
+        lines = self._group(segs, ridge, resp, direction, gray, diag, k)
+        if scale != 1.0:
+            for ln in lines:
+                ln.points_px = ln.points_px / scale
+                ln.half_width_px /= scale
+        return lines, (h0, w0)
+
+    def _group(self, segs, ridge, resp, direction, gray, diag, k) -> list[DetectedLine]:
+        p = self.params
+        if len(segs) == 0:
+            return []
+        groups = _merge(segs, math.radians(p.merge_angle_deg), p.merge_offset_px * k)
+        ys, xs = np.nonzero(ridge)
+        pts = np.stack([xs, ys], 1).astype(np.float64)
+        dirs = direction[ys, xs]
+        strength = resp[ys, xs]
+        cands = []
+        for g in groups:
+            ends = segs[g].reshape(-1, 2)
+            c = ends.mean(0)
+            _, _, vt = np.linalg.svd(ends - c)
+            u = vt[0]
+            nrm = np.array([-u[1], u[0]])
+            s_ends = (ends - c) @ u
+            s_lo, s_hi = s_ends.min(), s_ends.max()
+            rel = pts - c
+            s = rel @ u
+            t = rel @ nrm
+            ang = math.atan2(u[1], u[0]) % math.pi
+            dang = np.abs(((dirs - ang) + math.pi / 2) % math.pi - math.pi / 2)
+            near = (np.abs(t) <= p.merge_offset_px * k) & (s >= s_lo - p.max_gap * diag) \
+                & (s <= s_hi + p.max_gap * diag) & (dang <= math.radians(p.bin_deg))
+            if near.sum() < 5:
+                continue
+            s_n, t_n = s[near], t[near]
+            deg = 2 if np.ptp(s_n) > 0.2 * diag else 1
+            coef = np.polyfit(s_n, t_n, deg)
+            resid = t_n - np.polyval(coef, s_n)
+            keep = np.abs(resid) <= 1.5 * k
+            s_n = s_n[keep]
+            if s_n.size < 5:
+                continue
+            contrast = float(np.median(strength[near][keep]))
+            support = np.unique(np.rint(s_n)).size          # px of length with ridge evidence
+            ss = np.linspace(s_n.min(), s_n.max(), max(int(np.ptp(s_n) / 4) + 2, 2))
+            tt = np.polyval(coef, ss)
+            poly = c + ss[:, None] * u + tt[:, None] * nrm
+            hw = profile_half_width(gray, poly, p.max_half_width_px * k)
+            cands.append((support / diag, poly, hw, ang, contrast))
+        if not cands:
+            return []
+        # dominant direction of the long lines (length-weighted, doubled angles)
+        wts = np.array([c[0] for c in cands]) ** 2
+        angs = np.array([c[3] for c in cands])
+        dom = 0.5 * math.atan2((wts * np.sin(2 * angs)).sum(), (wts * np.cos(2 * angs)).sum())
+        out = []
+        for frac, poly, hw, ang, contrast in cands:
+            d = abs(((ang - dom) + math.pi / 2) % math.pi - math.pi / 2)
+            par = math.exp(-0.5 * (math.degrees(d) / p.parallel_deg) ** 2)
+            con = 1.0 - math.exp(-contrast / p.contrast_ref)
+            conf = min(frac / p.full_length, 1.0) * par * con
+            out.append(DetectedLine(poly, max(hw, p.min_half_width_px * k), float(conf), ang))
+        return _suppress_duplicates(out, math.radians(p.merge_angle_deg), 1.0 * k)
+
+
+def render(lines: list[DetectedLine], shape: tuple[int, int], centre_confidence: float = 0.5
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Probability bands of all detected lines and 1-px centrelines of those
+    with at least ``centre_confidence``.
+
+    :returns: prob (H, W) float32 in [0, 1], centreline (H, W) bool.
+    """
+    prob = np.zeros(shape, np.float32)
+    centre = np.zeros(shape, np.uint8)
+    for ln in sorted(lines, key=lambda ln: ln.confidence):   # stronger drawn last: max
+        pts = np.rint(ln.points_px).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(prob, [pts], False, float(ln.confidence),
+                      thickness=max(int(round(2 * ln.half_width_px)), 1))
+        if ln.confidence >= centre_confidence:
+            cv2.polylines(centre, [pts], False, 255, thickness=1)
+    centre = cv2.ximgproc.thinning(centre) > 0
+    return prob, centre & (prob > 0)
+
+
+def outline(lines: list[DetectedLine], shape: tuple[int, int]) -> np.ndarray:
+    """Conductor outlines: the boundary of each line's band, valued by confidence.
+
+    The PLD-UAV masks annotate each conductor's outline (one curve where it
+    is 1-2 px wide), so the boundary metric scores this map, as BSDS scores
+    a segmentation by its region boundaries.
+
+    :returns: (H, W) float32 in [0, 1].
+    """
+    out = np.zeros(shape, np.float32)
+    kernel = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    for ln in sorted(lines, key=lambda ln: ln.confidence):
+        pts = np.rint(ln.points_px).astype(np.int32).reshape(-1, 1, 2)
+        band = np.zeros(shape, np.uint8)
+        cv2.polylines(band, [pts], False, 255, thickness=max(int(round(2 * ln.half_width_px)), 1))
+        edge = (band > 0) & (cv2.erode(band, kernel, borderType=cv2.BORDER_REPLICATE) == 0)
+        np.maximum(out, edge * np.float32(ln.confidence), out=out)
+    return out
+
+
+def outline_map(detector: ClassicalLineDetector, image: np.ndarray) -> np.ndarray:
+    """(H, W) float32 outline map of ``detector`` on one BGR image."""
+    lines, shape = detector.detect_lines(image)
+    return outline(lines, shape)
+
+
+@hookimpl
+def clearance_register_line_detectors() -> list[BackendSpec]:
+    return [BackendSpec(LINE_DETECTOR, "classical", ClassicalLineDetector,
+                        "multi-scale ridge filter + collinear grouping (OpenCV, no weights)",
+                        priority=0)]

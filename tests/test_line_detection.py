@@ -1,0 +1,186 @@
+"""Classical power line detector, its evaluation and its CLI commands."""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from clearance_engine.backends import LINE_DETECTOR, LineDetector
+from clearance_engine.cli.detect import command as detect_command
+from clearance_engine.cli.detect import eval_detection
+from clearance_engine.errors import ClearanceError, ShapeError
+from clearance_engine.plugins import line_detection as ld
+from clearance_engine.plugins import line_eval as le
+
+
+def _textured(h=360, w=540, seed=0):
+    """Ground-like clutter: smooth blobs, short random strokes, noise."""
+    rng = np.random.default_rng(seed)
+    base = cv2.GaussianBlur(rng.uniform(60, 200, (h // 8, w // 8)).astype(np.float32), (0, 0), 1.5)
+    img = cv2.resize(base, (w, h), interpolation=cv2.INTER_CUBIC)
+    for _ in range(60):                      # short strokes: clutter, not conductors
+        x, y = rng.integers(0, w), rng.integers(0, h)
+        a = rng.uniform(0, math.pi)
+        ln = rng.uniform(8, 30)
+        cv2.line(img, (int(x), int(y)), (int(x + ln * math.cos(a)), int(y + ln * math.sin(a))),
+                 float(rng.uniform(40, 220)), 2)
+    img += rng.normal(0, 4, img.shape).astype(np.float32)
+    return img
+
+
+def _synthetic(seed=0):
+    """Three dark conductors and one bright one, nearly parallel, across a
+    textured background. Returns the BGR image and the (x0, y0, x1, y1) lines."""
+    img = _textured(seed=seed)
+    lines = [(0, 60, 539, 100), (0, 150, 539, 180), (0, 250, 539, 270), (0, 320, 539, 300)]
+    for i, (x0, y0, x1, y1) in enumerate(lines):
+        val = 255.0 if i == 3 else 15.0
+        cv2.line(img, (x0, y0), (x1, y1), val, 3, lineType=cv2.LINE_AA)
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR), lines
+
+
+def _dist_to_lines(shape, lines):
+    h, w = shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    d = np.full(shape, np.inf)
+    for x0, y0, x1, y1 in lines:
+        nx, ny = -(y1 - y0), (x1 - x0)
+        n = math.hypot(nx, ny)
+        d = np.minimum(d, np.abs((xx - x0) * nx + (yy - y0) * ny) / n)
+    return d
+
+
+def test_detector_finds_thin_lines_on_texture():
+    img, lines = _synthetic()
+    prob, centre = ld.ClassicalLineDetector().detect(img)
+    d = _dist_to_lines(prob.shape, lines)
+    # every conductor is covered along most of the image width
+    for x0, y0, x1, y1 in lines:
+        xs = np.arange(10, 530)
+        ys = np.rint(y0 + (y1 - y0) * (xs - x0) / (x1 - x0)).astype(int)
+        hit = [centre[max(y - 2, 0):y + 3, x].any() for x, y in zip(xs, ys)]
+        assert np.mean(hit) > 0.9
+    # few centreline pixels away from the conductors
+    assert (d[centre] > 3).mean() < 0.05
+    assert (prob[d > 6] > 0.5).mean() < 0.005
+
+
+def test_output_contract():
+    img, _ = _synthetic(seed=3)
+    det = ld.ClassicalLineDetector()
+    assert isinstance(det, LineDetector)
+    prob, centre = det.detect(img)
+    assert prob.shape == centre.shape == img.shape[:2]
+    assert prob.dtype == np.float32 and centre.dtype == bool
+    assert prob.min() >= 0 and prob.max() <= 1 and prob.max() > 0.5
+    assert not (centre & (prob == 0)).any()
+    # 1 px wide: thinning removes nothing more
+    assert np.array_equal(cv2.ximgproc.thinning(centre.astype(np.uint8) * 255) > 0, centre)
+
+
+def test_blank_and_bad_input():
+    prob, centre = ld.ClassicalLineDetector().detect(np.full((120, 200, 3), 128, np.uint8))
+    assert prob.max() == 0 and not centre.any()
+    with pytest.raises(ShapeError):
+        ld.ClassicalLineDetector().detect(np.zeros((50, 50), np.uint8))
+    with pytest.raises(ClearanceError):
+        ld.ClassicalLineDetector(no_such_option=1)
+
+
+def test_large_image_processed_downscaled_keeps_size():
+    img, lines = _synthetic(seed=5)
+    big = cv2.resize(img, (1280, 960), interpolation=cv2.INTER_LINEAR)
+    prob, centre = ld.ClassicalLineDetector().detect(big)
+    assert prob.shape == (960, 1280)
+    scaled = [(x0 * 1280 / 540, y0 * 960 / 360, x1 * 1280 / 540, y1 * 960 / 360)
+              for x0, y0, x1, y1 in lines]
+    d = _dist_to_lines(prob.shape, scaled)
+    assert centre.sum() > 3 * 1200
+    assert (d[centre] > 6).mean() < 0.05
+
+
+def test_registered_as_line_detector_plugin():
+    specs = ld.clearance_register_line_detectors()
+    assert [(s.kind, s.name) for s in specs] == [(LINE_DETECTOR, "classical")]
+    assert isinstance(specs[0].factory(), LineDetector)
+
+
+def test_outline_is_band_boundary():
+    line = ld.DetectedLine(np.array([[10.0, 50.0], [190.0, 50.0]]), 3.0, 0.8, 0.0)
+    o = ld.outline([line], (100, 200))
+    col = np.nonzero(o[:, 100])[0]
+    assert list(col) == [47, 53] and np.allclose(o[col, 100], 0.8)
+    thin = ld.DetectedLine(np.array([[10.0, 50.0], [190.0, 50.0]]), 0.5, 0.8, 0.0)
+    assert np.count_nonzero(ld.outline([thin], (100, 200))[:, 100]) == 1
+
+
+def _pld(shared_data):
+    root = shared_data / "pld-uav"
+    if not root.is_dir():
+        pytest.fail(f"PLD-UAV not found at {root}")
+    return root
+
+
+def test_beats_canny_on_real_photos(shared_data):
+    root = _pld(shared_data)
+    pairs = le.load_pairs(root / "PLDU")[:2] + le.load_pairs(root / "PLDM")[:2]
+    fns = le.method_maps()
+    masks = [m for _, _, m in pairs]
+    scores = {k: le.score_maps([fns[k](img) for _, img, _ in pairs], masks, nthresh=9)
+              for k in ("ours", "canny", "lsd")}
+    assert scores["ours"].ods_f > scores["canny"].ods_f + 0.15
+    assert scores["ours"].ods_f > scores["lsd"].ods_f
+    assert scores["ours"].ods_f > 0.5
+
+
+def test_cli_detect_writes_pngs_of_input_size(tmp_path):
+    src = tmp_path / "photos"
+    src.mkdir()
+    img, _ = _synthetic(seed=1)
+    cv2.imwrite(str(src / "a.jpg"), img)
+    cv2.imwrite(str(src / "b.png"), cv2.resize(img, (300, 200)))
+    (src / "notes.txt").write_text("not an image")
+    out = tmp_path / "maps"
+    res = CliRunner().invoke(detect_command, ["--images", str(src), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    a = cv2.imread(str(out / "a.png"), cv2.IMREAD_UNCHANGED)
+    b = cv2.imread(str(out / "b.png"), cv2.IMREAD_UNCHANGED)
+    assert a.dtype == np.uint8 and a.shape == (360, 540) and a.max() > 128
+    assert b.shape == (200, 300)
+    assert sorted(p.name for p in out.iterdir()) == ["a.png", "b.png"]
+
+
+def test_cli_detect_errors(tmp_path):
+    res = CliRunner().invoke(detect_command, ["--images", str(tmp_path / "nope"),
+                                              "--out", str(tmp_path / "o")])
+    assert isinstance(res.exception, ClearanceError)
+    res = CliRunner().invoke(detect_command, ["--images", str(tmp_path), "--out",
+                                              str(tmp_path / "o"), "--backend", "nope"])
+    assert isinstance(res.exception, ClearanceError)
+
+
+def test_cli_eval_detection_prints_table(tmp_path):
+    ds = tmp_path / "set"
+    (ds / "images").mkdir(parents=True)
+    (ds / "masks").mkdir()
+    for i in range(2):
+        img, lines = _synthetic(seed=10 + i)
+        mask = np.zeros(img.shape[:2], np.uint8)
+        for x0, y0, x1, y1 in lines:
+            cv2.line(mask, (x0, y0), (x1, y1), 255, 1)
+        cv2.imwrite(str(ds / "images" / f"{i}.png"), img)
+        cv2.imwrite(str(ds / "masks" / f"{i}.png"), mask)
+    res = CliRunner().invoke(eval_detection, [str(ds), "--nthresh", "5"])
+    assert res.exit_code == 0, res.output
+    rows = {ln.split()[0]: ln.split()[1:] for ln in res.output.splitlines()
+            if ln.split() and ln.split()[0] in ("ours", "canny", "lsd")}
+    assert set(rows) == {"ours", "canny", "lsd"}
+    assert all(len(v) == 5 for v in rows.values())
+    assert "set (2 images)" in res.output
+    assert float(rows["ours"][0]) > float(rows["canny"][0])
+    res = CliRunner().invoke(eval_detection, [str(tmp_path / "missing")])
+    assert isinstance(res.exception, ClearanceError)
