@@ -6,11 +6,11 @@ at their own size (540x360, or 360x540 turned to landscape) and upscaled to
 diagonal downscaled, so the upscaled run measures that path); without the
 data, a synthetic textured image with four conductors.
 
-    .venv/bin/python benchmarks/bench_line_detection.py [--images 12] [--runs 3]
+    .venv/bin/python benchmarks/bench_line_detection.py [--images 12] [--runs 3] [--threads 1]
 
-Prints the median and 90th percentile wall time of ``detect()`` per image
-(probability map + centreline) at each size, and the share of the
-detector's stages in one run.
+Prints the median and 90th percentile wall time and the median CPU time of
+``detect()`` per image (probability map + centreline) at each size, and
+the share of the detector's stages in one run.
 """
 from __future__ import annotations
 
@@ -50,7 +50,10 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--images", type=int, default=12)
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=1,
+                    help="cv2 threads (1: the cost on one core, as the pipeline budgets it)")
     args = ap.parse_args()
+    cv2.setNumThreads(args.threads)
     det = ld.ClassicalLineDetector()
     base = images(args.images)
     print(f"{len(base)} images ({'PLD-UAV' if DATA.is_dir() else 'synthetic'}), "
@@ -58,16 +61,20 @@ def main() -> None:
     for w, h in SIZES:
         imgs = [cv2.resize(b, (w, h), interpolation=cv2.INTER_LINEAR) for b in base]
         det.detect(imgs[0])                              # warm-up
-        times = []
+        times, cpu = [], []
         for img in imgs:
             for _ in range(args.runs):
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 det.detect(img)
                 times.append(time.perf_counter() - t)
+                cpu.append(time.process_time() - c)
         times.sort()
         p90 = times[min(len(times) - 1, math.ceil(0.9 * len(times)) - 1)]
+        # CPU time: what the detector itself costs when other processes
+        # share the cores (wall time then includes their turns)
         print(f"{w}x{h}: median {statistics.median(times) * 1e3:7.1f} ms, "
-              f"p90 {p90 * 1e3:7.1f} ms per image")
+              f"p90 {p90 * 1e3:7.1f} ms per image (wall); "
+              f"median CPU {statistics.median(cpu) * 1e3:7.1f} ms")
     # stage split on one native-size image (the gray ridge filter alone; the
     # chroma pass costs about the same again)
     img = base[0]

@@ -110,14 +110,18 @@ _NEIGHBOURS = ((0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1), (1, 0), (1,
 def thin(mask: np.ndarray, max_iter: int = 1000) -> np.ndarray:
     """Thin a binary map to 1-px curves (MATLAB ``bwmorph(mask, 'thin', inf)``).
 
+    Only the set pixels are visited (pixels are never added, so the list of
+    candidates only shrinks): the cost grows with the drawn pixels, not with
+    the image.
+
     :param mask: (H, W) bool.
     :returns: (H, W) bool, a subset of ``mask``.
     """
     m = np.pad(np.asarray(mask, bool), 1)
+    ys, xs = np.nonzero(m)
     for _ in range(max_iter):
         changed = False
         for lut in _THIN_LUTS:
-            ys, xs = np.nonzero(m)
             if ys.size == 0:
                 return m[1:-1, 1:-1].copy()
             code = np.zeros(ys.size, np.int32)
@@ -126,6 +130,7 @@ def thin(mask: np.ndarray, max_iter: int = 1000) -> np.ndarray:
             delete = lut[code]
             if delete.any():
                 m[ys[delete], xs[delete]] = False
+                ys, xs = ys[~delete], xs[~delete]
                 changed = True
         if not changed:
             break

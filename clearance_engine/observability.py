@@ -35,9 +35,11 @@ class ColumnParams:
     gap_m: float = 0.5
     max_depth_m: float = 40.0
     max_voxels: int = 40_000_000
+    max_free_rays: int = 20_000        # rays marched for free space (evenly strided subset)
+    chunk_samples: int = 2_000_000     # ray samples per marching chunk (bounds memory)
 
     def __post_init__(self):
-        for name in ("radius_m", "voxel_m", "max_depth_m"):
+        for name in ("radius_m", "voxel_m", "max_depth_m", "max_free_rays", "chunk_samples"):
             if not getattr(self, name) > 0:
                 raise ClearanceError(f"ColumnParams.{name} must be > 0, got {getattr(self, name)}")
         if self.gap_m < 0:
@@ -88,7 +90,7 @@ def observe_columns(conductor_points_world, ray_origins_world, ray_ends_world,
     ok_r = np.isfinite(ends).all(axis=1) & np.isfinite(orig).all(axis=1)
     if ok_c.any() and ok_r.any():
         grid = _Grid.around(cond[ok_c], params)
-        occ = grid.mark(orig[ok_r], ends[ok_r])
+        occ = grid.mark(orig[ok_r], ends[ok_r], params)
         occ = grid.dilate(occ, params.radius_m)
         depth[ok_c], reached[ok_c] = grid.column_depth(occ, cond[ok_c], params)
     return ColumnObservation(depth, reached)
@@ -114,24 +116,39 @@ class _Grid:
                 "raise ColumnParams.voxel_m")
         return cls(lo, shape, p.voxel_m)
 
-    def mark(self, orig, ends) -> np.ndarray:
-        """uint8 grid: FREE where a ray passed, SURFACE (wins) where one ended."""
+    def mark(self, orig, ends, p: ColumnParams) -> np.ndarray:
+        """uint8 grid: FREE where a ray passed, SURFACE (wins) where one ended.
+
+        Every end marks its surface voxel; free space is marched along an
+        evenly strided subset of at most ``max_free_rays`` rays (dense
+        matching gives far more rays than voxels), in chunks of at most
+        ``chunk_samples`` samples so memory stays bounded."""
         occ = np.zeros(self.shape, dtype=np.uint8)
         hi = self.origin + (np.array(self.shape) - 1) * self.v
-        t0, t1 = _clip_segments(orig, ends, self.origin, hi)
+        stride = max(1, int(np.ceil(len(ends) / p.max_free_rays)))
+        o_all, e_all = orig[::stride], ends[::stride]
+        t0, t1 = _clip_segments(o_all, e_all, self.origin, hi)
         keep = t1 > t0
-        o, d = orig[keep], (ends - orig)[keep]
+        o, d = o_all[keep], (e_all - o_all)[keep]
         t0, t1 = t0[keep], t1[keep]
         if len(o):
             length = np.linalg.norm(d, axis=1) * (t1 - t0)
             n = np.maximum(np.ceil(length / (0.5 * self.v)).astype(np.int64), 1) + 1
-            ray = np.repeat(np.arange(len(o)), n)
-            first = np.repeat(np.cumsum(n) - n, n)
-            k = np.arange(len(ray)) - first
-            t = t0[ray] + (t1[ray] - t0[ray]) * k / np.maximum(n[ray] - 1, 1)
-            pts = o[ray] + d[ray] * t[:, None]
-            idx = self._index(pts)
-            occ[idx[:, 0], idx[:, 1], idx[:, 2]] = FREE
+            csum = np.cumsum(n)
+            start = 0
+            while start < len(o):
+                done = int(csum[start - 1]) if start else 0
+                stop = max(start + 1, int(np.searchsorted(csum, done + p.chunk_samples, side="right")))
+                sl = slice(start, stop)
+                start = stop
+                nn = n[sl]
+                ray = np.repeat(np.arange(len(nn)), nn)
+                first = np.repeat(np.cumsum(nn) - nn, nn)
+                k = np.arange(len(ray)) - first
+                tt = t0[sl][ray] + (t1[sl][ray] - t0[sl][ray]) * k / np.maximum(nn[ray] - 1, 1)
+                pts = o[sl][ray] + d[sl][ray] * tt[:, None]
+                idx = self._index(pts)
+                occ[idx[:, 0], idx[:, 1], idx[:, 2]] = FREE
         inside = np.all((ends >= self.origin) & (ends <= hi), axis=1)
         idx = self._index(ends[inside])
         occ[idx[:, 0], idx[:, 1], idx[:, 2]] = SURFACE

@@ -15,6 +15,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from clearance_engine import backends as bk
@@ -39,7 +40,15 @@ class PipelineConfig:
     bands around projected plumb lines that ground matching is limited to;
     conductor_match_m: largest distance to a design conductor for a point to
     take its id; min_line_points: reconstructed lines with fewer points are
-    dropped."""
+    dropped; conductor_step_m: spacing of the judged points along each fitted
+    conductor; ground_scale: image scale of the ground matching (cost falls
+    with its square; the column is still sampled by hundreds of pixels);
+    ground_cell_m / ground_cell_min_points: matched ground points are reduced
+    to the median point of each plan cell holding enough of them (the judge
+    takes the highest point near a plumb line, and the highest of thousands
+    of noisy stereo points is mostly noise); line_mask_margin_px: detected
+    conductor pixels of the ground pair, widened by this, are not matched as
+    ground (the conductor itself would become the surface below it)."""
 
     line_pairs: tuple[int, ...] = (0, 1)
     ground_pair: int = 1
@@ -51,6 +60,11 @@ class PipelineConfig:
     roi_drop_m: float = 40.0
     conductor_match_m: float = 1.5
     min_line_points: int = 8
+    conductor_step_m: float = 0.5
+    ground_scale: float = 0.5
+    ground_cell_m: float = 0.25
+    ground_cell_min_points: int = 3
+    line_mask_margin_px: int = 6
     column: ColumnParams = field(default_factory=ColumnParams)
 
 
@@ -133,16 +147,17 @@ class Pipeline:
             rectified[k] = self.rect[k].rectify(_bgr(left), _bgr(right))
             t["rectify"] += time.perf_counter() - t0
 
-        cond_world, lines_seen = [], 0
+        cond_world, lines_seen, line_prob = [], 0, {}
         for k in cfg.line_pairs:
             lr, rr = rectified[k]
             t0 = time.perf_counter()
             prob_l, cl_l = self.detector.detect(lr)
             prob_r, cl_r = self.detector.detect(rr)
+            line_prob[k] = prob_l
             t["line_detection"] += time.perf_counter() - t0
             t0 = time.perf_counter()
             pts, line_id = _reconstruct(self.line3d, cl_l, cl_r, self.rect[k], prob_l, prob_r,
-                                        self._up_rect(k, self._pose(fs, k)))
+                                        self._up_rect(k, self._pose(fs, k)), cfg.conductor_step_m)
             keep = _big_lines(line_id, cfg.min_line_points)
             t["line_3d"] += time.perf_counter() - t0
             if keep.any():
@@ -158,18 +173,25 @@ class Pipeline:
         t["segmentation"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         roi = self.plumb_line_roi(k, pose, cond, lr.shape[:2])
+        if k in line_prob and roi.any():
+            m = cfg.line_mask_margin_px
+            lines_px = cv2.dilate((np.asarray(line_prob[k]) > 0.25).astype(np.uint8),
+                                  np.ones((2 * m + 1, 2 * m + 1), np.uint8)) > 0
+            roi &= ~lines_px
         if roi.any():
-            g_rect, g_cls = self.ground3d.reconstruct(lr, rr, classes, self.rect[k], roi=roi)
+            g_rect, g_cls = self._ground(k, lr, rr, classes, roi)
         else:
             g_rect, g_cls = np.empty((0, 3)), np.empty(0, dtype=np.uint8)
         ok = np.isfinite(g_rect).all(axis=1) & (g_cls < 5)      # 255: sky / none
-        ground = self.rect_to_world(k, pose, g_rect[ok]) if ok.any() else np.empty((0, 3))
-        labels = g_cls[ok].astype(np.int64)
+        rays = self.rect_to_world(k, pose, g_rect[ok]) if ok.any() else np.empty((0, 3))
+        ground, labels = cell_medians(rays, g_cls[ok].astype(np.int64), cfg.ground_cell_m,
+                                      cfg.ground_cell_min_points)
         t["ground_3d"] += time.perf_counter() - t0
 
         t0 = time.perf_counter()
         camera = self.rect_to_world(k, pose, np.zeros((1, 3)))[0]
-        obs = observe_columns(cond, camera, ground, cfg.column) if len(cond) else None
+        # Every matched ray proves free space up to its end.
+        obs = observe_columns(cond, camera, rays, cfg.column) if len(cond) else None
         t["observability"] += time.perf_counter() - t0
         return Perceived(
             frame_ts=int(fs.frame_ts_ns), conductor_points_world=cond,
@@ -178,6 +200,23 @@ class Pipeline:
             observed_depth_m=obs.depth_m if obs is not None else np.zeros(0),
             column_reaches_surface=obs.reaches_surface if obs is not None else np.zeros(0, bool),
             camera_world=camera, timings_s=t, lines_seen=lines_seen)
+
+    def _ground(self, k, left, right, classes, roi):
+        """Ground points (rectified camera frame) and classes, matched at ground_scale."""
+        sc = self.config.ground_scale
+        calib = self.rect[k]
+        if sc != 1.0:
+            h, w = left.shape[:2]
+            size = (max(1, round(w * sc)), max(1, round(h * sc)))
+            left = cv2.resize(left, size, interpolation=cv2.INTER_AREA)
+            right = cv2.resize(right, size, interpolation=cv2.INTER_AREA)
+            classes = cv2.resize(classes, size, interpolation=cv2.INTER_NEAREST)
+            roi = cv2.resize(roi.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
+            sx, sy = size[0] / w, size[1] / h
+            # Pixel centres scale about -0.5 (cv2.resize's convention).
+            calib = _Pinhole(calib.focal_px * sx, (calib.cx_px + 0.5) * sx - 0.5,
+                             (calib.cy_px + 0.5) * sy - 0.5, calib.baseline_m)
+        return self.ground3d.reconstruct(left, right, classes, calib, roi=roi)
 
     def plumb_line_roi(self, k: int, pose, cond_world: np.ndarray, shape) -> np.ndarray:
         """(H, W) bool: bands around the conductors' plumb lines in pair k's left image."""
@@ -228,16 +267,59 @@ class Pipeline:
         return ids
 
 
+def cell_medians(points_world: np.ndarray, labels: np.ndarray, cell_m: float, min_points: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The median-height point of each plan cell of ``cell_m`` holding at least
+    ``min_points`` points, with its label; (K, 3) float64 and (K,) int64.
+
+    Per cell the point whose height is the median is kept (an actual
+    measurement, so its class stays its own)."""
+    pts = check_shape(points_world, ["N", 3], "points_world")
+    if len(pts) == 0:
+        return np.empty((0, 3)), np.empty(0, dtype=np.int64)
+    ij = np.floor(pts[:, :2] / cell_m).astype(np.int64)
+    ij -= ij.min(axis=0)
+    key = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
+    order = np.lexsort((pts[:, 2], key))
+    ks = key[order]
+    start = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    count = np.diff(np.r_[start, len(ks)])
+    full = count >= min_points
+    mid = order[start[full] + count[full] // 2]
+    return pts[mid], np.asarray(labels)[mid]
+
+
+@dataclass(frozen=True)
+class _Pinhole:
+    """A rectified pair's pinhole model at another image scale."""
+
+    focal_px: float
+    cx_px: float
+    cy_px: float
+    baseline_m: float
+
+
 def _bgr(image: np.ndarray) -> np.ndarray:
     if image.ndim == 2:
         return np.repeat(image[:, :, None], 3, axis=2)
     return image
 
 
-def _reconstruct(line3d, cl_l, cl_r, calibration, prob_l, prob_r, up_rect):
-    """Points and line ids from the line reconstructor (rich result when it has one)."""
+def _reconstruct(line3d, cl_l, cl_r, calibration, prob_l, prob_r, up_rect, step_m):
+    """Conductor points and line ids from the line reconstructor.
+
+    With a rich result the points are sampled every ``step_m`` along each
+    fitted catenary: triangulated rows scatter along the viewing ray, the
+    fit averages that out."""
     if hasattr(line3d, "reconstruct_lines"):
         res = line3d.reconstruct_lines(cl_l, cl_r, calibration, prob_l, prob_r, up_rect)
+        if res.lines:
+            pts, ids = [], []
+            for ln in res.lines:
+                n = max(2, int(np.floor(ln.length_m / step_m)) + 1)
+                pts.append(ln.points_at(np.linspace(ln.s_min_m, ln.s_max_m, n)))
+                ids.append(np.full(n, ln.line_id, dtype=np.int64))
+            return np.vstack(pts), np.concatenate(ids)
         return res.points_cam, res.line_id
     pts = check_shape(line3d.reconstruct(cl_l, cl_r, calibration), ["N", 3], "points_cam")
     return pts, np.zeros(len(pts), dtype=np.int64)

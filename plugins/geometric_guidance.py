@@ -51,11 +51,62 @@ metres, and :math:`q_i = (x_i, y_i)` their plan positions.
    :math:`h \cdot d = 0` exactly); yaw from north clockwise
    :math:`\psi = \operatorname{atan2}(h_x, h_y)`.
 
-None is returned when fewer than ``min_points`` valid (finite) points remain
-or their plan extent along the axis is below ``min_extent_m`` (no direction).
+7. **Why not the published step.** The published rule
+   :math:`y = \sqrt{L / (s_1^2 + s_2^2)}` takes the square root of a length
+   over a squared slope-like quantity: with :math:`L` in metres and
+   :math:`s_1, s_2` the line's direction components (dimensionless) it gives
+   :math:`\sqrt{\text{m}}`, and with :math:`s_i` in metres it gives
+   :math:`\text{m}^{-1/2}`; neither is a length, so the step changes with the
+   unit system (4 m gives 2 "units", 400 cm gives 20). The step above is the
+   projection on the unit direction :math:`d`, :math:`s_t - s_u = L` exactly,
+   a length for any units. With :math:`d = (s_1, s_2)/\sqrt{s_1^2 + s_2^2}` the
+   plan displacement along the line is :math:`L d`, i.e. :math:`\Delta x = L
+   s_1 / \sqrt{s_1^2+s_2^2}`, presumably what the published formula meant.
+
+8. **Height reference.** ``height_reference="fit"`` (default) flies at the
+   fitted height of all points (their mean height across phases);
+   ``"lowest"`` shifts the fit by the smallest residual
+   :math:`\min_i (z_i - z(s_i))`, i.e. flies ``vertical_offset_m`` above the
+   lowest conductor (the survey profile of ``clearance plan`` gives its height
+   above the lowest conductor).
+
+Safety envelope
+---------------
+Applied to every target, each limit a constructor argument, every decision
+logged (``logging``, this module's logger) and reported in ``Target.extra``
+(``status``: ``ok`` | ``coasting`` | ``hold``, ``reason``, ``lost_frames``,
+``clipped``):
+
+- **3D distance.** The lateral offset is raised so that no valid point is
+  closer than ``min_distance_m`` (default ``standoff_m``) in 3D. In the
+  axis frame :math:`q_t - q_i = (s_t - s_i) d + (o - e_i) n` exactly, so with
+  :math:`\Delta z_i` the height difference
+  :math:`|p_t - p_i|^2 = (s_t - s_i)^2 + (o - e_i)^2 + \Delta z_i^2` and
+  :math:`o = \max_i \big(e_i + \sqrt{\max(0, D_{min}^2 - (s_t - s_i)^2 -
+  \Delta z_i^2)}\big)` (and at least the standoff offset of step 4) is the
+  smallest offset that keeps every point at :math:`D_{min}` or more. The final (possibly clipped) target is checked against
+  every point; a target that would still be closer is never commanded: the
+  UAV holds.
+- **Bounded move.** The horizontal move from the UAV to the target is at
+  most ``max_step_m`` and the climb or descent at most ``max_climb_m``; a
+  longer move is shortened along its own direction (and ``clipped`` set).
+- **Lost or inconsistent lines.** A frame set is *bad* when fewer than
+  ``min_points`` valid points remain, their plan extent is below
+  ``min_extent_m``, their RMS distance from the fitted plan axis (the spread)
+  exceeds ``max_spread_m``, or the line's axis turns more than
+  ``max_turn_deg`` from the previous good one (a real turn at an angle tower
+  beyond that holds too: call ``reset()`` for the new span). After a bad frame set the last good target is
+  repeated (``coasting``) until ``hold_after_frames`` consecutive bad frame
+  sets, then the guidance commands the UAV's own position, at the last yaw
+  (``hold``), until a good frame set. Before any good frame set it returns
+  None (there is nothing to hold to), as the protocol allows.
+- **Hold position**: a hold target is the UAV's current position; its
+  ``step_m`` is 0.
 """
 from __future__ import annotations
 
+import dataclasses
+import logging
 import math
 
 import numpy as np
@@ -66,7 +117,15 @@ from clearance_engine.errors import PluginError
 from clearance_engine.hookspecs import hookimpl
 
 KEYFRAME_SPACING_M = 4.0     # published key-frame spacing of the survey flights
-DEFAULT_STANDOFF_M = 20.0
+DEFAULT_STANDOFF_M = 20.0    # published: at least 20 m, for magnetic interference
+HEIGHT_REFERENCES = ("fit", "lowest")
+# Recommended move bounds for flight (the onboard runner passes them); the
+# class defaults leave moves unbounded so a bare backend computes the pure
+# geometry above.
+RECOMMENDED_MAX_STEP_M = 10.0
+RECOMMENDED_MAX_CLIMB_M = 3.0
+
+log = logging.getLogger(__name__)
 
 
 class GeometricGuidance:
@@ -77,16 +136,34 @@ class GeometricGuidance:
                        conductor point (exact distance to a single line).
     vertical_offset_m: float, m, target height above the fitted conductor
                        height at the target's chainage.
-    min_points:        int, >= 2, fewer valid points give None.
+    min_points:        int, >= 2, fewer valid points: a bad frame set.
     min_extent_m:      float, m, plan extent along the axis below which the
-                       direction is undefined (None).
+                       direction is undefined (a bad frame set).
+    min_distance_m:    float, m, > 0, or None (= standoff_m): no commanded
+                       point closer than this to any point, in 3D.
+    max_step_m:        float, m, > 0, or None (unbounded): longest horizontal
+                       move per target (RECOMMENDED_MAX_STEP_M for flight).
+    max_climb_m:       float, m, > 0, or None (unbounded): largest height
+                       change per target (RECOMMENDED_MAX_CLIMB_M).
+    max_spread_m:      float, m, > 0: RMS distance of the points from the
+                       fitted plan axis beyond which the fit is inconsistent.
+    max_turn_deg:      float, deg, in (0, 90]: largest change of the line's
+                       axis between consecutive good frame sets.
+    hold_after_frames: int, >= 1: consecutive bad frame sets before holding.
+    height_reference:  "fit" (all points) or "lowest" (the lowest conductor).
 
-    Stateful only in the remembered direction of travel and side.
+    Stateful: remembered direction of travel and side, last good target and
+    the count of consecutive bad frame sets (``status`` / ``reason`` hold
+    the last decision).
     """
 
     def __init__(self, step_m: float = KEYFRAME_SPACING_M, standoff_m: float = DEFAULT_STANDOFF_M,
                  vertical_offset_m: float = 0.0, min_points: int = 2,
-                 min_extent_m: float = 0.5):
+                 min_extent_m: float = 0.5, min_distance_m: float | None = None,
+                 max_step_m: float | None = None, max_climb_m: float | None = None,
+                 max_spread_m: float = 10.0,
+                 max_turn_deg: float = 20.0, hold_after_frames: int = 3,
+                 height_reference: str = "fit"):
         if not (step_m > 0 and math.isfinite(step_m)):
             raise PluginError(f"geometric guidance: step_m must be > 0, got {step_m}")
         if not (standoff_m > 0 and math.isfinite(standoff_m)):
@@ -95,46 +172,115 @@ class GeometricGuidance:
             raise PluginError("geometric guidance: vertical_offset_m must be finite")
         if int(min_points) < 2:
             raise PluginError(f"geometric guidance: min_points must be >= 2, got {min_points}")
+        min_distance_m = standoff_m if min_distance_m is None else min_distance_m
+        max_step_m = math.inf if max_step_m is None else max_step_m
+        max_climb_m = math.inf if max_climb_m is None else max_climb_m
+        for name, v in (("min_distance_m", min_distance_m), ("max_spread_m", max_spread_m),
+                        ("min_extent_m", min_extent_m)):
+            if not (math.isfinite(v) and v > 0):
+                raise PluginError(f"geometric guidance: {name} must be > 0, got {v}")
+        for name, v in (("max_step_m", max_step_m), ("max_climb_m", max_climb_m)):
+            if not v > 0:
+                raise PluginError(f"geometric guidance: {name} must be > 0 or None, got {v}")
+        if not (0 < max_turn_deg <= 90):
+            raise PluginError(f"geometric guidance: max_turn_deg must be in (0, 90], got {max_turn_deg}")
+        if int(hold_after_frames) < 1:
+            raise PluginError(f"geometric guidance: hold_after_frames must be >= 1, got {hold_after_frames}")
+        if height_reference not in HEIGHT_REFERENCES:
+            raise PluginError(f"geometric guidance: height_reference must be one of {HEIGHT_REFERENCES}, "
+                              f"got '{height_reference}'")
         self.step_m = float(step_m)
         self.standoff_m = float(standoff_m)
         self.vertical_offset_m = float(vertical_offset_m)
         self.min_points = int(min_points)
         self.min_extent_m = float(min_extent_m)
-        self._direction: np.ndarray | None = None     # (2,) last travel direction
-        self._side = 1.0
+        self.min_distance_m = float(min_distance_m)
+        self.max_step_m = float(max_step_m)
+        self.max_climb_m = float(max_climb_m)
+        self.max_spread_m = float(max_spread_m)
+        self.max_turn_deg = float(max_turn_deg)
+        self.hold_after_frames = int(hold_after_frames)
+        self.height_reference = height_reference
+        self.reset()
+
+    @classmethod
+    def from_profile(cls, profile, min_distance_m: float = DEFAULT_STANDOFF_M, **kw) -> "GeometricGuidance":
+        """Guidance that flies a ``clearance plan`` profile (``--profile survey``).
+
+        ``profile``: anything with ``standoff_m`` (horizontal, from the lowest
+        conductor on the UAV's side) and ``height_m`` (above it), e.g.
+        ``clearance_engine.plan.ProfilePoint``. The standoff is then kept from
+        the outermost reconstructed point on that side (the same conductor
+        for a vertical phase stack), the height above the lowest conductor,
+        and ``min_distance_m`` in 3D from every point.
+        """
+        return cls(standoff_m=float(profile.standoff_m), vertical_offset_m=float(profile.height_m),
+                   height_reference="lowest", min_distance_m=min_distance_m, **kw)
 
     def reset(self) -> None:
-        """Forget the remembered direction and side (a new span or run)."""
-        self._direction, self._side = None, 1.0
+        """Forget direction, side, last target and bad-frame count (a new span or run)."""
+        self._direction: np.ndarray | None = None     # (2,) last travel direction
+        self._side = 1.0
+        self._last: Target | None = None
+        self._last_points: np.ndarray | None = None
+        self.lost_frames = 0
+        self.status, self.reason = "ok", ""
 
     def next_target(self, conductor_points_world: np.ndarray, uav_position_world: np.ndarray,
                     direction_hint_world: np.ndarray | None = None) -> Target | None:
-        """See the module docstring for the derivation.
+        """See the module docstring for the derivation and the safety envelope.
 
         :param conductor_points_world: (N, 3) float64, m, world frame; rows
             with a NaN are ignored.
         :param uav_position_world: (3,) float64, m, world frame.
         :param direction_hint_world: (3,) float64 or None, world frame; its
             plan part picks the way to travel.
-        :returns: Target or None (too few points / no plan extent).
+        :returns: Target (``extra["status"]`` ok / coasting / hold), or None
+            before the first good frame set.
         """
         pts = check_shape(conductor_points_world, ["N", 3], "conductor_points_world")
         uav = check_shape(uav_position_world, [3], "uav_position_world")
         if not np.all(np.isfinite(uav)):
             raise PluginError(f"geometric guidance: uav_position_world is not finite: {uav}")
         pts = pts[np.all(np.isfinite(pts), axis=1)]
-        if len(pts) < self.min_points:
-            return None
+        target, why = self._fit(pts, uav, direction_hint_world)
+        if target is not None:
+            target, why = self._envelope(target, pts, uav)
+        if target is None:
+            return self._bad(uav, why)
+        if self.lost_frames:
+            log.info("geometric guidance: lines back after %d bad frame set(s)", self.lost_frames)
+        self.lost_frames, self.status, self.reason = 0, "ok", ""
+        target.extra.update(status="ok", reason="", lost_frames=0)
+        self._last, self._last_points = target, pts
+        log.debug("geometric guidance: target %s yaw %.1f deg standoff %.2f m",
+                  np.round(target.position_world, 2), math.degrees(target.yaw_rad), target.standoff_m)
+        return target
 
+    # ---- fit -------------------------------------------------------------
+    def _fit(self, pts, uav, hint) -> tuple[Target | None, str]:
+        if len(pts) < self.min_points:
+            return None, f"too few conductor points ({len(pts)} < {self.min_points})"
         q = pts[:, :2]
         c = q.mean(axis=0)
         X = q - c
-        _, vecs = np.linalg.eigh(X.T @ X / len(X))
+        vals, vecs = np.linalg.eigh(X.T @ X / len(X))
         d = vecs[:, -1]                              # eigh sorts eigenvalues ascending
         s = X @ d
         if s.max() - s.min() < self.min_extent_m:
-            return None
-        d = d * self._sign(d, c, uav[:2], direction_hint_world)
+            return None, (f"conductor points span {s.max() - s.min():.2f} m along the line "
+                          f"(< {self.min_extent_m:g} m): no direction")
+        spread = math.sqrt(max(float(vals[0]), 0.0))
+        if spread > self.max_spread_m:
+            return None, (f"conductor points spread {spread:.2f} m (RMS) across the fitted line "
+                          f"(> {self.max_spread_m:g} m): inconsistent reconstruction")
+        d = d * self._sign(d, c, uav[:2], hint)
+        if self._direction is not None:
+            # the axis, not the sense of travel: a hint may reverse the way along it
+            turn = math.degrees(math.acos(min(1.0, abs(float(d @ self._direction)))))
+            if turn > self.max_turn_deg:
+                return None, (f"line direction jumped {turn:.1f} deg (> {self.max_turn_deg:g} deg): "
+                              f"inconsistent reconstruction")
         s = X @ d
         self._direction = d
 
@@ -145,10 +291,17 @@ class GeometricGuidance:
         if lateral_u != 0.0:
             self._side = math.copysign(1.0, lateral_u)
         n = self._side * n0
-        offset = self.standoff_m + max(0.0, float((X @ n).max()))
-        target_xy = c + s_t * d + offset * n
+        e = X @ n
 
-        z = self._height(s, pts[:, 2], s_t) + self.vertical_offset_m
+        z = self._height(s, pts[:, 2], s_t)
+        if self.height_reference == "lowest":
+            z += float((pts[:, 2] - self._height_vec(s, pts[:, 2], s)).min())
+        z += self.vertical_offset_m
+        # plan offset: standoff from the outermost point, and 3D min distance (docstring)
+        dz, da = z - pts[:, 2], s_t - s
+        need = e + np.sqrt(np.maximum(0.0, self.min_distance_m ** 2 - dz ** 2 - da ** 2))
+        offset = max(self.standoff_m + max(0.0, float(e.max())), float(need.max()))
+        target_xy = c + s_t * d + offset * n
         heading = -n
         position = np.array([target_xy[0], target_xy[1], z])
         return Target(
@@ -158,9 +311,61 @@ class GeometricGuidance:
             line_direction_world=np.array([d[0], d[1], 0.0]),
             standoff_m=offset,
             step_m=self.step_m,
-            extra={"min_point_distance_m": float(np.min(np.linalg.norm(q - target_xy, axis=1))),
-                   "points_used": int(len(pts))},
-        )
+            extra={"points_used": int(len(pts)), "spread_m": spread, "clipped": False},
+        ), ""
+
+    # ---- envelope --------------------------------------------------------
+    def _envelope(self, target: Target, pts, uav) -> tuple[Target | None, str]:
+        move = target.position_world - uav
+        horiz = float(np.hypot(move[0], move[1]))
+        clipped = False
+        if horiz > self.max_step_m:
+            move[:2] *= self.max_step_m / horiz
+            clipped = True
+        if abs(move[2]) > self.max_climb_m:
+            move[2] = math.copysign(self.max_climb_m, move[2])
+            clipped = True
+        if clipped:
+            log.info("geometric guidance: move %.2f m horizontal, %.2f m vertical clipped to "
+                     "%.2f m / %.2f m", horiz, target.position_world[2] - uav[2],
+                     float(np.hypot(move[0], move[1])), move[2])
+            target = dataclasses.replace(target, position_world=uav + move,
+                                         step_m=float(move[:2] @ target.line_direction_world[:2]))
+            target.extra["clipped"] = True
+        dist = float(np.min(np.linalg.norm(pts - target.position_world, axis=1)))
+        target.extra["min_point_distance_m"] = float(
+            np.min(np.linalg.norm(pts[:, :2] - target.position_world[:2], axis=1)))
+        target.extra["min_point_distance_3d_m"] = dist
+        if dist < self.min_distance_m - 1e-9:
+            return None, (f"target would be {dist:.2f} m from a conductor "
+                          f"(< {self.min_distance_m:g} m): not commanded")
+        return target, ""
+
+    def _bad(self, uav, why: str) -> Target | None:
+        self.lost_frames += 1
+        if self._last is None:
+            self.status, self.reason = "none", why
+            log.warning("geometric guidance: no target (%s)", why)
+            return None
+        last = self._last
+        if self.lost_frames < self.hold_after_frames:
+            self.status, self.reason = "coasting", why
+            log.warning("geometric guidance: bad frame set %d of %d before hold (%s); keeping the last target",
+                        self.lost_frames, self.hold_after_frames, why)
+            extra = dict(last.extra, status="coasting", reason=why, lost_frames=self.lost_frames)
+            return Target(last.position_world.copy(), last.yaw_rad, last.heading_world.copy(),
+                          last.line_direction_world.copy(), last.standoff_m, last.step_m, extra)
+        if self.status != "hold":
+            log.warning("geometric guidance: HOLD after %d bad frame set(s): %s", self.lost_frames, why)
+        self.status, self.reason = "hold", why
+        pos = np.array(uav, dtype=np.float64)
+        # with the last good points known, say how far the hold point is from them
+        near = (float(np.min(np.linalg.norm(self._last_points - pos, axis=1)))
+                if self._last_points is not None and len(self._last_points) else math.nan)
+        extra = {"status": "hold", "reason": why, "lost_frames": self.lost_frames, "clipped": False,
+                 "min_point_distance_3d_m": near}
+        return Target(pos, last.yaw_rad, last.heading_world.copy(), last.line_direction_world.copy(),
+                      math.nan, 0.0, extra)
 
     def _sign(self, d, c, uav_xy, hint) -> float:
         if hint is not None:
@@ -173,6 +378,16 @@ class GeometricGuidance:
         if abs(ahead) > 1e-9:
             return math.copysign(1.0, ahead)
         return 1.0 if (d[0], d[1]) > (0.0, 0.0) else -1.0
+
+    @staticmethod
+    def _height_vec(s, z, at):
+        k = len(np.unique(np.round(s, 6)))
+        degree = min(2, k - 1)
+        if degree == 0:
+            return np.full(len(at), float(z.mean()))
+        lo, hi = float(s.min()), float(s.max())
+        poly = np.polynomial.Polynomial.fit(s, z, degree, domain=[lo, hi], window=[-1, 1])
+        return poly(np.clip(at, lo, hi))          # the points themselves lie inside [lo, hi]
 
     @staticmethod
     def _height(s: np.ndarray, z: np.ndarray, s_t: float) -> float:

@@ -525,6 +525,25 @@ def _check_classes(classes_left, shape) -> np.ndarray:
     return check_shape(classes_left, list(shape[:2]), "classes_left", dtype=np.uint8)
 
 
+def drop_disparity_edges(disp: np.ndarray, jump_px: float, margin_px: int) -> np.ndarray:
+    """(H, W) float32 disparity with NaN within ``margin_px`` of a jump.
+
+    A jump: the disparities of two valid pixels 2 px apart (in x or y) differ
+    by more than ``jump_px``. NaN (unmatched) neighbours are no jump."""
+    d = np.asarray(disp, dtype=np.float32)
+    jump = np.zeros(d.shape, bool)
+    with np.errstate(invalid="ignore"):
+        dx = np.abs(d[:, 2:] - d[:, :-2]) > jump_px
+        dy = np.abs(d[2:, :] - d[:-2, :]) > jump_px
+    jump[:, 1:-1] |= dx
+    jump[1:-1, :] |= dy
+    if not jump.any():
+        return d
+    k = 2 * int(margin_px) + 1
+    near = cv2.dilate(jump.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+    return np.where(near, np.nan, d).astype(np.float32)
+
+
 class SgbmGroundReconstructor:
     """Dense ground points from :func:`match_dense` (strict pixels only).
 
@@ -532,13 +551,20 @@ class SgbmGroundReconstructor:
     min_depth_m:    float, m, or None: range = focal_px * baseline_m / min_depth_m.
     stride_px:      int, >= 1, keep every stride-th pixel in x and y (the
                     judge does not need every pixel).
+    edge_jump_px, edge_margin_px: pixels within ``edge_margin_px`` of a
+                    disparity jump larger than ``edge_jump_px`` (between
+                    neighbours 2 px apart) are dropped: block matching
+                    fattens a foreground edge (a crown seen against the
+                    ground) onto the background, and those pixels would
+                    triangulate in mid-air, above the ground they show.
+                    edge_margin_px 0 disables.
     options:        keyword arguments of :func:`match_dense` (block_size,
                     uniqueness_ratio, lr_max_diff_px, min_texture, ...);
                     fill_holes is refused (points must be measured).
     """
 
     def __init__(self, max_disparity: float = 64.0, min_depth_m: float | None = None,
-                 stride_px: int = 1, **options):
+                 stride_px: int = 1, edge_jump_px: float = 1.0, edge_margin_px: int = 4, **options):
         if "fill_holes" in options:
             raise PluginError("sgbm ground reconstructor: fill_holes is not allowed "
                               "(filled pixels are not measurements)")
@@ -548,6 +574,9 @@ class SgbmGroundReconstructor:
             raise PluginError(f"sgbm ground reconstructor: min_depth_m must be > 0, got {min_depth_m}")
         self.max_disparity, self.min_depth_m = float(max_disparity), min_depth_m
         self.stride_px, self.options = int(stride_px), _check_options(options, match_dense, "sgbm")
+        if not edge_jump_px > 0 or int(edge_margin_px) < 0:
+            raise PluginError("sgbm ground reconstructor: need edge_jump_px > 0 and edge_margin_px >= 0")
+        self.edge_jump_px, self.edge_margin_px = float(edge_jump_px), int(edge_margin_px)
 
     def disparity(self, image_left, image_right, calibration, roi=None) -> np.ndarray:
         """(H, W) float32 strict disparity, px (NaN = none)."""
@@ -565,6 +594,8 @@ class SgbmGroundReconstructor:
         """
         classes = _check_classes(classes_left, np.asarray(image_left).shape)
         disp = self.disparity(image_left, image_right, calibration, roi)
+        if self.edge_margin_px > 0:
+            disp = drop_disparity_edges(disp, self.edge_jump_px, self.edge_margin_px)
         s = self.stride_px
         sub = np.zeros(disp.shape, bool)
         sub[::s, ::s] = True

@@ -31,26 +31,42 @@ Built for what a conductor looks like in a UAV photo, not for edges:
    merged; the ridge pixels along a merged line (same direction, within the
    offset) are fitted with a quadratic across it (a sagging span). Its width
    is the half-maximum width of its median cross profile.
-6. **Clutter rejection.** Confidence = supported length / (``full_length`` x
-   diagonal) (capped at 1: conductors cross much of the frame, clutter is
-   short) x ``1 - exp(-median response / contrast_ref)`` (faint texture
-   ridges score low) x a Gaussian in the angle to the dominant direction of
-   the long lines (``parallel_deg``: conductors run nearly parallel). A
-   weaker line parallel to a stronger one inside its band is dropped (the
-   same conductor seen twice).
+6. **Clutter rejection.** Confidence = min(L, 1) with L = supported length /
+   (``full_length`` x diagonal) (conductors cross much of the frame, clutter
+   is short) x ``1 - exp(-(median response / contrast_ref) sqrt(L))`` (the
+   evidence for a line of contrast A seen over a length L in noise grows as
+   A sqrt(L): faint short texture ridges score low, a faint conductor that
+   crosses the whole frame, as against the ground in the lower pair, does
+   not) x a Gaussian in the angle to the dominant direction of the long
+   lines (``parallel_deg``: conductors run nearly parallel). A weaker line
+   parallel to a stronger one inside its band is dropped (the same
+   conductor seen twice; a 2-conductor bundle seen nearly end-on, a few px
+   apart, comes out as one line at the bundle centre).
 7. **Output.** Each line is drawn as a band of its measured width valued by
    its confidence (the probability map); lines of at least
    ``centre_confidence`` are drawn 1 px wide and thinned
    (``cv2.ximgproc.thinning``) into the centreline mask.
 
 Images above ``work_diag_px`` are processed downscaled and the lines scaled
-back, so a 1280x960 frame costs about what a 640x480 one does.
+back, so a 1280x960 frame costs about what a 640x480 one does. For speed the
+ridge scales above ``HALF_RES_SIGMA_PX`` and the structure tensor
+integration run on a half-resolution copy, directions (Hessian
+eigenvectors) are computed only at the pixels above ``contrast``, the
+element-wise work uses OpenCV kernels, and the centreline mask is thinned
+sparsely (:func:`clearance_engine.metrics_detection.thin`).
 
 Tuning record (PLD-UAV, Zhang et al. 2019; both subsets, ODS-F of the
 outline maps): only ``contrast_ref`` and ``full_length`` were swept
 (contrast_ref 4 / 8 / 16 / 32 x full_length 0.25 / 0.4 / 0.6 / 0.9); the
 ranking of the settings agreed on PLDU and PLDM. The other values are the
-physical choices written next to them, set once and not swept.
+physical choices written next to them, set once and not swept. The sqrt(L)
+length evidence (``length_evidence`` = 1; 0 = the contrast term alone) was
+added for faint conductors over cluttered ground (synthetic lower-pair
+frames, where without it full-length conductors scored 0.46-0.47, under
+``centre_confidence``); on PLD-UAV it moved ODS-F (greedy matching) by
+-0.013 / -0.010 on the even / odd halves of PLDU and 0.000 / 0.000 on PLDM;
+contrast_ref 10 / 16 / 24 re-checked with it on PLDU's even half (0.740 /
+0.761 / 0.761), 16 kept.
 """
 from __future__ import annotations
 
@@ -63,8 +79,10 @@ import numpy as np
 from clearance_engine.backends import LINE_DETECTOR, BackendSpec
 from clearance_engine.errors import ShapeError
 from clearance_engine.hookspecs import hookimpl
+from clearance_engine.metrics_detection import thin
 
 REF_DIAG_PX = 649.0     # diagonal of a 540x360 PLD-UAV photo: the unit of the px values below
+HALF_RES_SIGMA_PX = 2.2  # ridge scales above this (px) are filtered at half resolution
 
 
 @dataclass(frozen=True)
@@ -95,6 +113,8 @@ class ClassicalParams:
     max_half_width_px: widest conductor half width measured.
     chroma_weight:   weight of the chroma (max - min of B, G, R) channel, on
                      which a grey conductor is a dark line; 0 = gray only.
+    length_evidence: exponent of sqrt(L) in the contrast evidence (1: A sqrt(L),
+                     noise averaged along the line; 0: contrast alone).
     """
 
     work_diag_px: float = 800.0
@@ -114,6 +134,7 @@ class ClassicalParams:
     bin_deg: float = 10.0
     max_half_width_px: float = 8.0
     chroma_weight: float = 1.0
+    length_evidence: float = 1.0
 
 
 @dataclass
@@ -139,9 +160,129 @@ def _check_image(image: np.ndarray) -> None:
                          f"{getattr(image, 'shape', None)} {getattr(image, 'dtype', None)}")
 
 
+def _scale_response(g: np.ndarray, s: float, edge_weight: float, dark_only: bool):
+    """Dark and bright line response of one scale on image ``g`` (already at
+    the resolution where ``s`` px is the scale): ``(dark, bright, dxx, dxy,
+    dyy)``, (H, W) float32 each."""
+    g = cv2.GaussianBlur(g, (0, 0), s)
+    # 3x3 Sobel kernels are 4x (second) and 8x (first) the derivatives
+    dxx = cv2.Sobel(g, cv2.CV_32F, 2, 0, ksize=3, scale=0.25)
+    dyy = cv2.Sobel(g, cv2.CV_32F, 0, 2, ksize=3, scale=0.25)
+    dxy = cv2.Sobel(g, cv2.CV_32F, 1, 1, ksize=3, scale=0.25)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
+    # eigenvalues h +- disc: the larger magnitude one is h + sign(h) disc,
+    # so |l_big| - |l_small| = 2 min(|h|, disc), of the sign of h
+    h = cv2.add(dxx, dyy)                                   # 2 h
+    disc = cv2.magnitude(cv2.subtract(dxx, dyy), 2.0 * dxy)  # 2 disc
+    r = cv2.min(cv2.absdiff(h, 0.0), disc)
+    r = cv2.scaleAdd(cv2.magnitude(gx, gy), -edge_weight * s / (s * s), r)
+    r = cv2.max(r, 0.0)
+    r *= np.float32(s * s)
+    dark = cv2.copyTo(r, cv2.compare(h, 0.0, cv2.CMP_GT))   # dark line: curves up across
+    bright = None if dark_only else cv2.subtract(r, dark)
+    return dark, bright, dxx, dxy, dyy
+
+
+def _nonzero(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(ys, xs) int64 of the nonzero pixels of a uint8 mask (cv2: much
+    faster than numpy on large sparse masks), in row-major order."""
+    pts = cv2.findNonZero(mask)
+    if pts is None:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    pts = pts.reshape(-1, 2).astype(np.int64)
+    return pts[:, 1], pts[:, 0]
+
+
+class _Ridge:
+    """Multi-scale ridge response of one channel.
+
+    response:  (H, W) float32, the strongest response over the scales.
+    per_scale: per scale (H, W) float32, its response.
+    levels:    per scale ``(factor, dxx, dxy, dyy)``: its Hessian at its own
+               resolution (full / ``factor``), for the directions; only the
+               direction is used, so half-resolution components are not
+               rescaled.
+    """
+
+    def __init__(self, response, per_scale, levels, sigmas):
+        self.response, self.per_scale, self.levels = response, per_scale, levels
+        self.sigmas = np.asarray(sigmas, np.float32)
+
+    def at(self, ys: np.ndarray, xs: np.ndarray):
+        """``(hxx, hxy, hyy, sigma)`` at pixels (ys, xs) of the scale that
+        responds most there, (N,) float32 each."""
+        idx = np.argmax(np.stack([r[ys, xs] for r in self.per_scale]), axis=0) \
+            if ys.size else np.zeros(0, np.int64)
+        out = np.zeros((3, ys.size), np.float32)
+        for i, (f, *hs) in enumerate(self.levels):
+            sel = np.nonzero(idx == i)[0]
+            if sel.size == 0:
+                continue
+            hy = np.minimum(ys[sel] // f, hs[0].shape[0] - 1)
+            hx = np.minimum(xs[sel] // f, hs[0].shape[1] - 1)
+            for c in range(3):
+                out[c, sel] = hs[c][hy, hx]
+        return out[0], out[1], out[2], self.sigmas[idx]
+
+
+def _ridge_parts(gray: np.ndarray, sigmas: tuple[float, ...], edge_weight: float,
+                 dark_only: bool = False) -> _Ridge:
+    """The multi-scale response of :func:`ridge_response`, directions kept
+    sparse-readable (:class:`_Ridge`)."""
+    H, W = gray.shape
+    best = np.zeros(gray.shape, np.float32)
+    per_scale, levels = [], []
+    half = None
+    for s in sigmas:
+        if s > HALF_RES_SIGMA_PX:
+            if half is None:
+                # 2x2 area averaging is a blur of variance 1/3 px^2 at full resolution
+                half = cv2.resize(gray, ((W + 1) // 2, (H + 1) // 2), interpolation=cv2.INTER_AREA)
+            f, src, s_here = 2, half, math.sqrt(s * s - 1.0 / 3.0) / 2
+        else:
+            f, src, s_here = 1, gray, s
+        dark, bright, dxx, dxy, dyy = _scale_response(src, s_here, edge_weight, dark_only)
+        # a line's flanks curve the other way (side lobes, ~0.45 of the
+        # peak): a response counts only where the opposite polarity is not
+        # stronger nearby (square window: separable, fast)
+        if dark_only:
+            r = dark
+        else:
+            rad = int(math.ceil(2 * s_here + 1))
+            ker = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * rad + 1, 2 * rad + 1))
+            r = cv2.max(cv2.copyTo(dark, cv2.compare(dark, cv2.dilate(bright, ker), cv2.CMP_GE)),
+                        cv2.copyTo(bright, cv2.compare(bright, cv2.dilate(dark, ker), cv2.CMP_GE)))
+        if f != 1:
+            r = cv2.resize(r, (W, H), interpolation=cv2.INTER_LINEAR)
+        best = cv2.max(best, r)
+        per_scale.append(r)
+        levels.append((f, dxx, dxy, dyy))
+    return _Ridge(best, per_scale, levels, sigmas)
+
+
+def hessian_normal(hxx, hxy, hyy) -> np.ndarray:
+    """Across-line direction (rad), same shape as the inputs: the
+    eigenvector (dxy, l - dxx) of the Hessian eigenvalue of larger magnitude."""
+    hxx, hxy, hyy = (np.asarray(a, np.float64) for a in (hxx, hxy, hyy))
+    h = 0.5 * (hxx + hyy)
+    disc = np.sqrt(0.25 * (hxx - hyy) ** 2 + hxy * hxy)
+    lam = h + np.where(h >= 0, disc, -disc)
+    normal = np.arctan2(lam - hxx, hxy)
+    normal = np.where(np.abs(hxy) < 1e-9, np.where(np.abs(hxx) >= np.abs(hyy), 0.0, np.pi / 2),
+                      normal)
+    return normal.astype(np.float32)
+
+
 def ridge_response(gray: np.ndarray, sigmas: tuple[float, ...], edge_weight: float,
                    dark_only: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Multi-scale line response, dark and bright lines alike.
+
+    Scales above ``HALF_RES_SIGMA_PX`` are filtered on a half-resolution
+    copy (the sigma^2-normalised response does not depend on the pixel
+    size; 4x fewer pixels) and brought back by bilinear interpolation; a
+    line centre between half-resolution samples (up to 1 px away) then
+    responds up to ~20 % less (measured: a bar 8 px wide, scale 4 px).
 
     :param gray: (H, W) float32 gray levels 0..255.
     :param sigmas: scales in px.
@@ -150,62 +291,32 @@ def ridge_response(gray: np.ndarray, sigmas: tuple[float, ...], edge_weight: flo
         response in gray levels, normal_angle (rad) the direction across the
         line, best_sigma (px) the scale of the strongest response.
     """
-    best = np.zeros(gray.shape, np.float32)
-    hxx = np.zeros(gray.shape, np.float32)
-    hxy = np.zeros(gray.shape, np.float32)
-    hyy = np.zeros(gray.shape, np.float32)
-    best_sigma = np.full(gray.shape, sigmas[0], np.float32)
-    for s in sigmas:
-        g = cv2.GaussianBlur(gray, (0, 0), s)
-        # 3x3 Sobel kernels are 4x (second) and 8x (first) the derivatives
-        dxx = cv2.Sobel(g, cv2.CV_32F, 2, 0, ksize=3, scale=0.25)
-        dyy = cv2.Sobel(g, cv2.CV_32F, 0, 2, ksize=3, scale=0.25)
-        dxy = cv2.Sobel(g, cv2.CV_32F, 1, 1, ksize=3, scale=0.25)
-        gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-        gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
-        # eigenvalues h +- disc: the larger magnitude one is h + sign(h) disc,
-        # so |l_big| - |l_small| = 2 min(|h|, disc), of the sign of h
-        h = 0.5 * (dxx + dyy)
-        disc = cv2.sqrt(0.25 * (dxx - dyy) ** 2 + dxy * dxy)
-        r = (2.0 * s * s) * np.minimum(np.abs(h), disc) - edge_weight * s * cv2.magnitude(gx, gy)
-        np.maximum(r, 0, out=r)
-        dark = np.where(h > 0, r, 0).astype(np.float32)       # dark line: curves up across
-        bright = np.zeros_like(dark) if dark_only else r - dark
-        # a line's flanks curve the other way (side lobes, ~0.45 of the
-        # peak): a response counts only where the opposite polarity is not
-        # stronger nearby (square window: separable, fast)
-        rad = int(math.ceil(2 * s + 1))
-        ker = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * rad + 1, 2 * rad + 1))
-        r = np.where(dark >= cv2.dilate(bright, ker), dark, 0)
-        np.maximum(r, np.where(bright >= cv2.dilate(dark, ker), bright, 0), out=r)
-        take = r > best
-        best[take] = r[take]
-        hxx[take] = dxx[take]
-        hxy[take] = dxy[take]
-        hyy[take] = dyy[take]
-        best_sigma[take] = s
-    # across-line direction: eigenvector (dxy, l - dxx) of the larger |eigenvalue|
-    h = 0.5 * (hxx + hyy)
-    disc = np.sqrt(0.25 * (hxx - hyy) ** 2 + hxy * hxy)
-    lam = h + np.where(h >= 0, disc, -disc)
-    normal = np.arctan2(lam - hxx, hxy)
-    normal = np.where(np.abs(hxy) < 1e-9, np.where(np.abs(hxx) >= np.abs(hyy), 0.0, np.pi / 2),
-                      normal)
-    return best, normal.astype(np.float32), best_sigma
+    rd = _ridge_parts(gray, sigmas, edge_weight, dark_only)
+    ys, xs = np.indices(gray.shape).reshape(2, -1)
+    hxx, hxy, hyy, sig = rd.at(ys, xs)
+    return (rd.response, hessian_normal(hxx, hxy, hyy).reshape(gray.shape),
+            sig.reshape(gray.shape))
 
 
 def coherence(gray: np.ndarray, sigma_int: float) -> np.ndarray:
     """Structure tensor coherence (t1 - t2) / (t1 + t2), (H, W) float32 in [0, 1].
 
+    The gradient products are taken at full resolution (thin lines keep
+    their gradients) and integrated on a half-resolution copy (the
+    integration blur is wide and smooth).
+
     :param gray: (H, W) float32 image; sigma_int: px, integration scale.
     """
+    H, W = gray.shape
     gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
-    jxx = cv2.GaussianBlur(gx * gx, (0, 0), sigma_int)
-    jyy = cv2.GaussianBlur(gy * gy, (0, 0), sigma_int)
-    jxy = cv2.GaussianBlur(gx * gy, (0, 0), sigma_int)
-    num = np.sqrt((jxx - jyy) ** 2 + 4 * jxy ** 2)
-    return (num / (jxx + jyy + 1e-6)).astype(np.float32)
+    size = ((W + 1) // 2, (H + 1) // 2)
+    s = math.sqrt(max(sigma_int * sigma_int - 1.0 / 3.0, 0.25)) / 2
+    j = [cv2.GaussianBlur(cv2.resize(a, size, interpolation=cv2.INTER_AREA), (0, 0), s)
+         for a in (gx * gx, gy * gy, gx * gy)]
+    num = cv2.magnitude(j[0] - j[1], 2.0 * j[2])
+    coh = num / (j[0] + j[1] + 1e-6)
+    return cv2.resize(coh, (W, H), interpolation=cv2.INTER_LINEAR)
 
 
 def ridge_nms(response: np.ndarray, normal: np.ndarray, threshold: float,
@@ -221,14 +332,23 @@ def ridge_nms(response: np.ndarray, normal: np.ndarray, threshold: float,
     :param radius: (H, W) or scalar, px.
     :returns: (H, W) bool.
     """
-    h, w = response.shape
     ys, xs = np.nonzero(response > threshold)
-    r = response[ys, xs]
-    c, s_ = np.cos(normal[ys, xs]), np.sin(normal[ys, xs])
     rad = np.broadcast_to(np.asarray(radius, np.float32), response.shape)[ys, xs]
+    ok = _nms_sparse(response, ys, xs, normal[ys, xs], rad)
+    out = np.zeros(response.shape, bool)
+    out[ys[ok], xs[ok]] = True
+    return out
+
+
+def _nms_sparse(response, ys, xs, normal_c, rad) -> np.ndarray:
+    """Which candidate pixels (ys, xs) with across-line direction normal_c
+    and radius rad (px) are maxima along their normal: (N,) bool."""
+    h, w = response.shape
+    r = response[ys, xs]
+    c, s_ = np.cos(normal_c), np.sin(normal_c)
     ok = np.ones(ys.size, bool)
     for step in range(1, int(math.ceil(float(rad.max(initial=1.0)))) + 1):
-        active = ok & (rad >= step)
+        active = ok & (rad >= step - 1e-3)      # within the radius, inclusive (float-safe)
         if not active.any():
             break
         for sgn in (1, -1):
@@ -238,13 +358,11 @@ def ridge_nms(response: np.ndarray, normal: np.ndarray, threshold: float,
             nb = response[ny, nx]
             beaten = (nb > r) if sgn == 1 else (nb >= r)
             ok &= ~(active & beaten & ~((ny == ys) & (nx == xs)))
-    out = np.zeros((h, w), bool)
-    out[ys[ok], xs[ok]] = True
-    return out
+    return ok
 
 
-def _segments(mask: np.ndarray, direction: np.ndarray, diag: float, p: ClassicalParams
-              ) -> np.ndarray:
+def _segments(shape: tuple[int, int], ys: np.ndarray, xs: np.ndarray, dirs: np.ndarray,
+              diag: float, p: ClassicalParams) -> np.ndarray:
     """Near-straight segments, (N, 4) float64 x1, y1, x2, y2.
 
     Probabilistic Hough per orientation bin: only ridge pixels whose own
@@ -253,9 +371,7 @@ def _segments(mask: np.ndarray, direction: np.ndarray, diag: float, p: Classical
     """
     nbins = int(round(180.0 / p.bin_deg))
     half = math.radians(p.bin_deg)          # window: one bin each side, overlapping
-    ys, xs = np.nonzero(mask)
-    dirs = direction[ys, xs]
-    m = np.zeros(mask.shape, np.uint8)
+    m = np.zeros(shape, np.uint8)
     out = []
     for b in range(nbins):
         phi = b * math.pi / nbins
@@ -421,37 +537,44 @@ class ClassicalLineDetector:
         diag = math.hypot(*gray.shape)
         k = diag / REF_DIAG_PX
         sigmas = tuple(s * k for s in p.sigmas_px)
-        resp, normal, best_sigma = ridge_response(gray, sigmas, p.edge_weight)
+        rd = _ridge_parts(gray, sigmas, p.edge_weight)
+        resp = rd.response
         resp *= coherence(gray, p.coherence_px * k)
+        rc = None
         if p.chroma_weight > 0:
             # conductors are bare metal, achromatic: against foliage or soil
             # of similar brightness they still are a low-chroma line
-            chroma = (img.max(axis=2).astype(np.float32) - img.min(axis=2)) * p.chroma_weight
-            r_c, n_c, s_c = ridge_response(chroma, sigmas, p.edge_weight, dark_only=True)
-            r_c *= coherence(chroma, p.coherence_px * k)
-            take = r_c > resp
-            resp = np.where(take, r_c, resp)
-            normal = np.where(take, n_c, normal)
-            best_sigma = np.where(take, s_c, best_sigma)
-        ridge = ridge_nms(resp, normal, p.contrast, 2.0 * best_sigma)
-        direction = np.mod(normal + np.pi / 2, np.pi)
-        segs = _segments(ridge, direction, diag, p)
-        lines = self._group(segs, ridge, resp, direction, gray, diag, k)
+            b_, g_, r_ = cv2.split(img)
+            chroma = cv2.subtract(cv2.max(cv2.max(b_, g_), r_), cv2.min(cv2.min(b_, g_), r_))
+            chroma = chroma.astype(np.float32) * np.float32(p.chroma_weight)
+            rc = _ridge_parts(chroma, sigmas, p.edge_weight, dark_only=True)
+            rc.response *= coherence(chroma, p.coherence_px * k)
+            resp = cv2.max(rd.response, rc.response)
+        # directions only where a ridge can be (sparse: most pixels are below)
+        ys, xs = _nonzero(cv2.compare(resp, float(p.contrast), cv2.CMP_GT))
+        hxx, hxy, hyy, sig = rd.at(ys, xs)
+        if rc is not None:
+            sel = np.nonzero(rc.response[ys, xs] > rd.response[ys, xs])[0]
+            for dst, v in zip((hxx, hxy, hyy, sig), rc.at(ys[sel], xs[sel])):
+                dst[sel] = v
+        normal_c = hessian_normal(hxx, hxy, hyy)
+        ok = _nms_sparse(resp, ys, xs, normal_c, 2.0 * sig)
+        ys, xs = ys[ok], xs[ok]
+        dirs = np.mod(normal_c[ok] + np.pi / 2, np.pi)
+        segs = _segments(gray.shape, ys, xs, dirs, diag, p)
+        lines = self._group(segs, ys, xs, dirs, resp[ys, xs], gray, diag, k)
         if scale != 1.0:
             for ln in lines:
                 ln.points_px = ln.points_px / scale
                 ln.half_width_px /= scale
         return lines, (h0, w0)
 
-    def _group(self, segs, ridge, resp, direction, gray, diag, k) -> list[DetectedLine]:
+    def _group(self, segs, ys, xs, dirs, strength, gray, diag, k) -> list[DetectedLine]:
         p = self.params
         if len(segs) == 0:
             return []
         groups = _merge(segs, math.radians(p.merge_angle_deg), p.merge_offset_px * k)
-        ys, xs = np.nonzero(ridge)
         pts = np.stack([xs, ys], 1).astype(np.float64)
-        dirs = direction[ys, xs]
-        strength = resp[ys, xs]
         cands = []
         for g in groups:
             ends = segs[g].reshape(-1, 2)
@@ -495,7 +618,11 @@ class ClassicalLineDetector:
         for frac, poly, hw, ang, contrast in cands:
             d = abs(((ang - dom) + math.pi / 2) % math.pi - math.pi / 2)
             par = math.exp(-0.5 * (math.degrees(d) / p.parallel_deg) ** 2)
-            con = 1.0 - math.exp(-contrast / p.contrast_ref)
+            # evidence of a line of contrast A seen over length L in noise
+            # grows as A sqrt(L) (the noise averages out along it): a long
+            # faint conductor is as sure as a short strong one
+            con = 1.0 - math.exp(-contrast / p.contrast_ref
+                                 * math.sqrt(frac / p.full_length) ** p.length_evidence)
             conf = min(frac / p.full_length, 1.0) * par * con
             out.append(DetectedLine(poly, max(hw, p.min_half_width_px * k), float(conf), ang))
         return _suppress_duplicates(out, math.radians(p.merge_angle_deg), 1.0 * k)
@@ -516,7 +643,9 @@ def render(lines: list[DetectedLine], shape: tuple[int, int], centre_confidence:
                       thickness=max(int(round(2 * ln.half_width_px)), 1))
         if ln.confidence >= centre_confidence:
             cv2.polylines(centre, [pts], False, 255, thickness=1)
-    centre = cv2.ximgproc.thinning(centre) > 0
+    # polylines can touch where lines cross or a vertex turns: thin (sparse,
+    # cost grows with the drawn pixels, not the image)
+    centre = thin(centre > 0)
     return prob, centre & (prob > 0)
 
 

@@ -398,3 +398,18 @@ def test_cli_stereo_unreadable_image_is_a_user_error(tmp_path):
     res = CliRunner().invoke(cli_stereo.command, ["--left", str(bad), "--right", str(bad),
                                                   "--out", str(tmp_path / "d.npy")])
     assert isinstance(res.exception, PluginError) and "cannot read image" in str(res.exception)
+
+
+def test_pixels_at_a_disparity_jump_are_dropped_and_flat_ones_kept():
+    from clearance_engine.plugins.ground_stereo import drop_disparity_edges
+
+    d = np.full((40, 60), 10.0, np.float32)
+    d[:, 30:] = 20.0                         # a foreground edge at column 30
+    d[0:5, 0:5] = np.nan
+    out = drop_disparity_edges(d, 1.0, 3)
+    assert np.isnan(out[:, 26:34]).all()     # the jump and 3 px each side
+    assert np.isfinite(out[10:, :25]).all() and np.isfinite(out[:, 36:]).all()
+    # Next to unmatched pixels there is no jump.
+    assert np.isfinite(out[6:10, 0:10]).all()
+    flat = np.full((10, 10), 5.0, np.float32)
+    assert np.array_equal(drop_disparity_edges(flat, 1.0, 3), flat)

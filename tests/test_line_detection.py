@@ -184,3 +184,85 @@ def test_cli_eval_detection_prints_table(tmp_path):
     assert float(rows["ours"][0]) > float(rows["canny"][0])
     res = CliRunner().invoke(eval_detection, [str(tmp_path / "missing")])
     assert isinstance(res.exception, ClearanceError)
+
+
+def test_half_resolution_scale_matches_full_resolution(monkeypatch):
+    # a dark bar 8 px wide: its scale (4 px) is filtered on the half-resolution copy
+    img = np.full((120, 160), 180.0, np.float32)
+    img[56:64, :] = 60.0
+    img = cv2.GaussianBlur(img, (0, 0), 0.7)
+    assert 4.0 > ld.HALF_RES_SIGMA_PX
+    r_half, n_half, s_half = ld.ridge_response(img, (4.0,), 1.0)
+    monkeypatch.setattr(ld, "HALF_RES_SIGMA_PX", 99.0)
+    r_full, n_full, _ = ld.ridge_response(img, (4.0,), 1.0)
+    col_h, col_f = r_half[:, 80], r_full[:, 80]
+    assert abs(int(np.argmax(col_h)) - int(np.argmax(col_f))) <= 1
+    # the half-resolution grid samples an off-grid centre up to 1 full px
+    # away, where the gradient term bites: lower, but not by more than ~25 %
+    assert 0.75 * col_f.max() < col_h.max() <= 1.05 * col_f.max()
+    assert col_f.max() > 40                      # the bar responds at all
+    y = int(np.argmax(col_h))
+    # across-line direction is vertical (pi/2) in both
+    assert abs(abs(math.sin(n_half[y, 80])) - 1) < 0.02 and abs(abs(math.sin(n_full[y, 80])) - 1) < 0.02
+    assert s_half[y, 80] == pytest.approx(4.0)
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_long_faint_conductor_over_clutter_gets_a_centreline(seed):
+    """A 1-px conductor 50 gray levels dark across cluttered ground (the lower
+    pair's case): its evidence grows with its length, so it reaches the
+    centreline mask; short clutter strokes of any contrast do not."""
+    img = _textured(seed=seed)
+    m = np.zeros(img.shape, np.float32)
+    cv2.line(m, (0, 120), (539, 200), 1.0, 1, lineType=cv2.LINE_AA)
+    bgr = cv2.cvtColor(np.clip(img - 50.0 * m, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
+    det = ld.ClassicalLineDetector()
+    lines, shape = det.detect_lines(bgr)
+    _, centre = ld.render(lines, shape, det.params.centre_confidence)
+    xs = np.arange(10, 530)
+    ys = np.rint(120 + 80 * xs / 539).astype(int)
+    hit = [centre[y - 2:y + 3, x].any() for x, y in zip(xs, ys)]
+    assert np.mean(hit) > 0.8
+    d = _dist_to_lines(centre.shape, [(0, 120, 539, 200)])
+    assert (d[centre] > 3).mean() < 0.02          # the 60 clutter strokes stay out
+    # without the length evidence the same conductor scores lower
+    conf = max(ln.confidence for ln in lines)
+    conf0 = max(ln.confidence for ln in ld.ClassicalLineDetector(length_evidence=0).detect_lines(bgr)[0])
+    assert conf >= det.params.centre_confidence and conf > conf0 + 0.05
+
+
+def _flight_frames(repo_root, flight, cams):
+    base = repo_root / "fixtures" / "flights" / flight
+    out = []
+    for cam in cams:
+        for p in sorted((base / "mav0" / cam / "data").glob("*.png")):
+            mask = cv2.imread(str(base / "groundtruth" / "masks" / cam / p.name), cv2.IMREAD_GRAYSCALE)
+            out.append((cv2.imread(str(p)), mask > 0))
+    assert out, f"no frames in {base}"
+    return out
+
+
+def test_rendered_flight_centrelines_on_conductors_and_none_on_clutter(repo_root):
+    """Small rendered flights (scale 0.2, 256x192) with the renderer's
+    conductor masks: the upper pair's conductors against sky come out as
+    centrelines on the conductors; frames without conductors (ground with
+    trees, road, crop rows; sky) give no centreline at all."""
+    from clearance_engine.metrics_detection import thin
+
+    det = ld.ClassicalLineDetector()
+    tp = n_pred = rec = n_true = 0
+    for img, mask in _flight_frames(repo_root, "farmland-published-s0", ("cam0", "cam1")):
+        _, centre = det.detect(img)
+        dist_mask = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+        dist_centre = cv2.distanceTransform((~centre).astype(np.uint8), cv2.DIST_L2, 5)
+        skel = thin(mask)
+        tp += int((centre & (dist_mask <= 1.5)).sum())
+        n_pred += int(centre.sum())
+        rec += int((skel & (dist_centre <= 1.5)).sum())
+        n_true += int(skel.sum())
+    assert n_true > 0 and tp / n_pred > 0.95 and rec / n_true > 0.9
+    empty = _flight_frames(repo_root, "farmland-published-s0", ("cam2", "cam3")) \
+        + _flight_frames(repo_root, "farmland-survey-s0", ("cam0", "cam1"))
+    for img, mask in empty:
+        assert not mask.any()
+        assert not det.detect(img)[1].any()

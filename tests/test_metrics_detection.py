@@ -142,6 +142,34 @@ def test_thin_bar_to_line_and_line_unchanged():
     assert np.array_equal(md.thin(line), line)
 
 
+def _thin_dense_reference(mask):
+    """bwmorph 'thin' straight from its definition: every subiteration
+    re-reads the whole map (what the sparse :func:`md.thin` must equal)."""
+    m = np.pad(mask, 1)
+    while True:
+        changed = False
+        for lut in md._THIN_LUTS:
+            ys, xs = np.nonzero(m)
+            code = np.zeros(ys.size, np.int32)
+            for bit, (dy, dx) in enumerate(md._NEIGHBOURS):
+                code |= m[ys + dy, xs + dx].astype(np.int32) << bit
+            delete = lut[code]
+            m[ys[delete], xs[delete]] = False
+            changed |= bool(delete.any())
+        if not changed:
+            return m[1:-1, 1:-1]
+
+
+def test_sparse_thin_equals_dense_definition():
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        blobs = rng.random((60, 80)) > 0.55                   # random clumps and holes
+        blobs[20:28, 5:70] = True                             # a thick bar
+        got = md.thin(blobs)
+        assert np.array_equal(got, _thin_dense_reference(blobs))
+        assert got.sum() < blobs.sum()
+
+
 def test_mae_known_values():
     gt = np.zeros((10, 10), bool)
     gt[:5] = True

@@ -74,3 +74,27 @@ def test_bad_input_and_nan_rows():
         ColumnParams(radius_m=0)
     with pytest.raises(ClearanceError):
         observed_depth(np.array([[0, 0, 10.0], [1e5, 1e5, 10.0]]), np.zeros(3), np.zeros((4, 3)))
+
+
+def test_marching_in_chunks_changes_nothing():
+    cam = np.array([20.0, -25.0, 35.0])
+    full = observe_columns(_line(), cam, _ground(), ColumnParams(max_free_rays=10**7))
+    chunked = observe_columns(_line(), cam, _ground(),
+                              ColumnParams(max_free_rays=10**7, chunk_samples=5000))
+    np.testing.assert_array_equal(full.depth_m, chunked.depth_m)
+    np.testing.assert_array_equal(full.reaches_surface, chunked.reaches_surface)
+
+
+def test_fewer_free_space_rays_never_observe_more():
+    # A sparse ray subset leaves gaps: the observed depth may only shrink,
+    # so thinning the rays can never turn an unseen column into a seen one.
+    cam = np.array([20.0, -25.0, 35.0])
+    full = observe_columns(_line(), cam, _ground(), ColumnParams(max_free_rays=10**7))
+    sparse = observe_columns(_line(), cam, _ground(), ColumnParams(max_free_rays=200))
+    assert np.all(sparse.depth_m <= full.depth_m)
+    assert sparse.depth_m.mean() < full.depth_m.mean()
+
+
+def test_ray_params_must_be_positive():
+    with pytest.raises(ClearanceError, match="max_free_rays"):
+        ColumnParams(max_free_rays=0)

@@ -39,12 +39,14 @@ def main(verbose):
 
 def _register() -> None:
     # Command modules import cv2/torch only inside their commands.
-    from . import audit, corridor, demo, evaluate, onboard, plugins, rules, sim, stereo
+    from . import audit, corridor, demo, detect, evaluate, onboard, plan, plugins, rules, segment, sim, stereo
 
-    for module in (rules, corridor, audit, plugins, demo, sim, stereo, onboard, evaluate):
+    for module in (rules, corridor, audit, plugins, demo, sim, stereo, detect, segment, onboard, evaluate, plan):
         main.add_command(module.command)
     evaluate.command.add_command(stereo.eval_stereo)
     evaluate.command.add_command(onboard.eval_flight)
+    evaluate.command.add_command(detect.eval_detection)
+    evaluate.command.add_command(segment.eval_segmentation)
 
 
 _register()

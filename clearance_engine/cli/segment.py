@@ -1,0 +1,100 @@
+"""`clearance segment` and `clearance eval segmentation` (thin layers; cv2 and
+the plugins are imported inside the commands, the core never imports cv2)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from ..errors import ClearanceError
+
+
+def _resolve(backend: str):
+    """The named ground segmenter, resolved through the plugin registry once.
+
+    While no loaded plugin registers a ground segmenter at all, the default
+    plugin module is asked directly (the same BackendSpec).
+    """
+    from ..pluginmanager import build_registry
+
+    registry = build_registry()
+    if registry.names("ground_segmenter"):
+        return registry.create("ground_segmenter", backend)
+    from clearance_engine.plugins import ground_segmentation
+
+    for spec in ground_segmentation.clearance_register_ground_segmenters():
+        if spec.name == backend:
+            return spec.factory()
+    raise ClearanceError(f"unknown ground_segmenter backend {backend!r}; available: classical")
+
+
+def segment_folder(images: Path, out: Path, backend: str = "classical") -> list[Path]:
+    """Write ``<stem>.png`` class-index maps (0 other, 1 tree, 2 building,
+    3 road, 4 river; 255 sky / none where a backend says so), input size, for
+    every image of ``images`` into ``out``; returns the written paths."""
+    import cv2
+    import numpy as np
+
+    from clearance_engine.plugins.seg_eval import list_images, read_image
+
+    images, out = Path(images), Path(out)
+    if not images.is_dir():
+        raise ClearanceError(f"{images}: not a folder")
+    paths = list_images(images)
+    if not paths:
+        raise ClearanceError(f"{images}: no images")
+    seg = _resolve(backend)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for p in paths:
+        img = read_image(p)
+        classes = np.asarray(seg.segment(img))
+        if classes.shape != img.shape[:2]:
+            raise ClearanceError(f"{backend}: returned shape {classes.shape} for {p.name} of {img.shape[:2]}")
+        dst = out / f"{p.stem}.png"
+        if not cv2.imwrite(str(dst), classes.astype(np.uint8)):
+            raise ClearanceError(f"{dst}: cannot write")
+        written.append(dst)
+    return written
+
+
+@click.command(name="segment")
+@click.option("--images", "images", required=True, type=click.Path(path_type=Path),
+              help="Folder of photos (jpg, png, ...), BGR as read by OpenCV.")
+@click.option("--out", "out", required=True, type=click.Path(path_type=Path),
+              help="Folder for <name>.png class-index maps (0 other, 1 tree, 2 building, 3 road, 4 river).")
+@click.option("--backend", default="classical", show_default=True, help="Ground segmenter backend.")
+def command(images: Path, out: Path, backend: str) -> None:
+    """Segment the ground classes of every photo of a folder."""
+    written = segment_folder(images, out, backend)
+    click.echo(f"wrote {len(written)} class maps to {out}")
+
+
+@click.command(name="segmentation")
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option("--backend", "backends", multiple=True, default=("classical",), show_default=True,
+              help="Ground segmenter backend(s) to score side by side (repeatable).")
+@click.option("--limit", type=int, default=None, help="Only the first N images.")
+@click.option("--json", "as_json", is_flag=True, help="Print the scores as JSON.")
+def eval_segmentation(dataset: Path, backends: tuple[str, ...], limit: int | None, as_json: bool) -> None:
+    """Score ground segmentation on DATASET: per-class IoU and mIoU.
+
+    DATASET: an aerial-seg folder (mask_colors_actual.json, tile*/images +
+    masks), a flight folder (groundtruth/classes, lower cameras), or
+    images/ + masks/ with class-index PNGs (255 not scored).
+    """
+    from clearance_engine.metrics_segmentation import format_table
+    from clearance_engine.plugins import seg_eval
+
+    kind = seg_eval.dataset_kind(dataset)
+    samples = list(seg_eval.iter_dataset(dataset, limit))
+    if not samples:
+        raise ClearanceError(f"{dataset}: no images with class maps")
+    rows = {b: seg_eval.evaluate(_resolve(b), samples) for b in backends}
+    if as_json:
+        click.echo(json.dumps({"dataset": str(dataset), "kind": kind, "images": len(samples),
+                               "backends": {b: r.as_dict() for b, r in rows.items()}}, indent=2))
+        return
+    click.echo(f"{dataset} ({kind}, {len(samples)} images)")
+    click.echo(format_table(rows))

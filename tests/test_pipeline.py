@@ -1,0 +1,49 @@
+"""Onboard perception chain: the pieces between the backends and the engine."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clearance_engine.onboard.pipeline import _reconstruct, cell_medians
+from clearance_engine.plugins.line_3d import CatenaryFit, LineReconstruction
+
+
+def test_cell_medians_keeps_the_median_point_of_each_full_cell():
+    rng = np.random.default_rng(3)
+    # One 0.25 m cell with 101 noisy points around z = 10, a second with 2 points.
+    a = np.column_stack([rng.uniform(0.01, 0.24, 101), rng.uniform(0.01, 0.24, 101),
+                         10.0 + rng.normal(0, 0.5, 101)])
+    b = np.array([[1.1, 1.1, 30.0], [1.2, 1.2, 31.0]])
+    pts = np.vstack([a, b])
+    labels = np.r_[np.ones(101, int), np.full(2, 2)]
+    out, lab = cell_medians(pts, labels, 0.25, 3)
+    assert out.shape == (1, 3) and lab.tolist() == [1]
+    assert out[0, 2] == pytest.approx(np.median(a[:, 2]))
+    # The maximum of the raw points lies far above the surface; the median does not.
+    assert a[:, 2].max() > 11.0 and abs(out[0, 2] - 10.0) < 0.2
+
+
+def test_cell_medians_empty_and_single_point_cells():
+    out, lab = cell_medians(np.empty((0, 3)), np.empty(0, int), 0.25, 1)
+    assert out.shape == (0, 3) and lab.shape == (0,)
+    pts = np.array([[0.1, 0.1, 1.0], [5.1, 5.1, 2.0]])
+    out, _ = cell_medians(pts, np.zeros(2, int), 0.25, 1)
+    assert sorted(out[:, 2].tolist()) == [1.0, 2.0]
+
+
+class _Fake:
+    """A line reconstructor returning one straight, level conductor 20 m long."""
+
+    def reconstruct_lines(self, *args):
+        fit = CatenaryFit(0, np.array([0.0, 0.0, 30.0]), np.array([1.0, 0.0, 0.0]),
+                          np.array([0.0, -1.0, 0.0]), 0.0, 0.0, 0.0, -10.0, 10.0, 0.0, 0.05, 40, True)
+        noisy = np.column_stack([np.linspace(-10, 10, 40), np.zeros(40), np.full(40, 33.0)])
+        return LineReconstruction(noisy, np.zeros(40, np.int64), np.ones(40), np.zeros((40, 2)),
+                                  np.ones(40), np.ones(40), (fit,))
+
+
+def test_conductor_points_are_sampled_on_the_fitted_curve():
+    pts, ids = _reconstruct(_Fake(), None, None, None, None, None, None, 0.5)
+    assert len(pts) == 41 and set(ids.tolist()) == {0}
+    np.testing.assert_allclose(pts[:, 2], 30.0)          # on the fit, not the raw rows at 33 m
+    np.testing.assert_allclose(np.diff(pts[:, 0]), 0.5)
