@@ -17,12 +17,14 @@ image and at depth ``Z = f B / d``).
    principal axis (a conductor's image is a graph over its span direction).
 2. **Sub-pixel centre** from the line's cross-profile: the probability map
    (a blurred centreline when none is given) is sampled across the local
-   tangent at -2..2 px, a parabola through the peak gives the centre, and
-   a Gaussian (log-parabola) fit re-centred there refines it twice.
-3. **Row crossings.** Where a curve crosses a rectified row, a total least
-   squares line through the sub-pixel centres around it (window of
-   ``tangent_half_window`` px plus the row's run) is intersected with the
-   row. The *crossing angle* ``theta`` between the curve tangent and the
+   tangent at -2..2 px, a parabola through the peak gives a first centre,
+   and the profile's centroid over +-3 px around it refines it twice
+   (unbiased for any symmetric profile, also a wide flat-topped one).
+3. **Row crossings.** Where a curve crosses a rectified row, a quadratic
+   fitted to the sub-pixel centres over ``fit_half_window_px`` along the
+   curve (in the curve's principal frame) is intersected with the row: at
+   a shallow crossing the few pixels of the row's own run cannot place it.
+   The *crossing angle* ``theta`` between the curve tangent and the
    row is measured there: a centre error ``s_n`` across the line becomes
    ``s_n / sin(theta)`` along the row, and a residual vertical misalignment
    ``dy`` of the rectification becomes ``dy / tan(theta)``, so crossings
@@ -31,10 +33,16 @@ image and at depth ``Z = f B / d``).
 4. **Matching.** Every left curve is tried against every right curve: on
    their common rows the disparities ``d = xL - xR`` inside the depth range
    are fitted with a robust disparity model (2-point RANSAC on ``d`` along
-   the curve, then iteratively reweighted ``d = a x + b y + c``, which is
-   exact for a conductor lying in a plane): disparity continuity along the
-   line. Models are extracted one after another (a curve that is two
-   conductors at different depths in one view gets one each); a model is a
+   the curve, then iteratively reweighted least squares): disparity
+   continuity along the line. The model is exact for a conductor lying in
+   a plane: ``d = a x + b y + c``, or with ``up_cam`` the vertical plane
+   (two parameters, see ``_model_basis``). Models are extracted one after
+   another with the tight gate; models that interleave along the curve are
+   one conductor whose centres wander more than their sigma (the same two
+   curves cannot match at two depths on alternate rows) and are refitted as
+   one with the gate widened to their residuals' robust scale; models on
+   separate stretches stay apart (a curve that is two conductors at
+   different depths in one view gets one each); a model is a
    candidate when it explains enough rows. The chosen candidates are the
    largest total of matched rows with no crossing used twice and the
    left-to-right order preserved between the views on shared rows (exact
@@ -45,9 +53,16 @@ image and at depth ``Z = f B / d``).
    when another crossing of either image lies within tolerance of where its
    model puts the partner (ambiguous), and rows where two chosen candidates
    swap order (a near and a far line crossing in the image) are dropped.
-5. **Triangulation** ``Z = f B / d``, ``X = (x - cx) Z / f``,
-   ``Y = (y - cy) Z / f`` with ``sigma_d^2 = s_xL^2 + s_xR^2 +
-   (dy / tan theta)^2`` and ``sigma_Z = Z^2 sigma_d / (f B)``.
+5. **Triangulation** with the model's disparity ``d`` at the row (the
+   per-row ``xL - xR`` scatters by ``sigma_x = s_n / sin theta``, the model
+   of the whole curve averages it; with ``up_cam`` the point is the ray's
+   intersection with the conductor's vertical plane): ``Z = f B / d``,
+   ``X = (x - cx) Z / f``, ``Y = (y - cy) Z / f``. ``sigma_Z = Z^2
+   sigma_m / (f B)`` with ``sigma_m`` the model's own uncertainty at the
+   point (least-squares covariance over the per-row ``sigma_d^2 = s_xL^2 +
+   s_xR^2 + (dy / tan theta)^2``, scaled by the residuals and by the rows a
+   crossing's fit window spans, plus the misalignment bias ``dy / tan
+   theta`` the fit cannot average).
 6. **Conductors in 3D.** Each chosen candidate is a fragment, fitted with
    a catenary in its vertical plane (``up_cam``, world up in the rectified
    camera frame; without it the plane of the significant sag, weighing the
@@ -55,7 +70,8 @@ image and at depth ``Z = f B / d``).
    direction) by reweighted Gauss-Newton with outlier rejection. Outliers
    that form a long stretch of their own are split off as another
    conductor; fragments lying on each other's catenary without covering the
-   same stretch are merged (a conductor broken in the image); side-by-side
+   same stretch are merged (a conductor broken in the image; one disparity
+   model is refitted over the merged pieces); side-by-side
    ones stay apart (resolved sub-conductors; a bundle merged in the image
    is one conductor); short ones are dropped; outliers leave the output.
 
@@ -88,7 +104,10 @@ class EpipolarParams:
     link_gap_px:            largest gap bridged between curve pieces.
     link_angle_deg:         pieces link when their end tangents and the gap
                             agree within this angle.
-    tangent_half_window:    px each side of a crossing for the local line fit.
+    tangent_half_window:    px each side of a centre for its tangent (the
+                            cross-profile direction).
+    fit_half_window_px:     px along the curve each side of a crossing for
+                            the local quadratic intersected with the row.
     border_px:              crossings this close to the image edge are dropped
                             (their cross-profile is cut off).
     min_crossing_angle_deg: crossings whose tangent is closer than this to
@@ -102,6 +121,8 @@ class EpipolarParams:
                             rectification (enters sigma_d as dy / tan theta).
     match_tol_px:           floor of the disparity inlier tolerance ...
     match_nsigma:           ... else this many sigma_d.
+    max_model_scale_px:     widest inlier gate of the disparity model (3 robust
+                            sigmas of its residuals, at most this).
     min_match_rows:         fewest agreeing rows of a pairing.
     min_inlier_frac:        share of the common rows a pairing must explain.
     ordering_violation_frac: two pairings swapping order on more than this
@@ -119,8 +140,9 @@ class EpipolarParams:
     link_gap_px: float = 12.0
     link_angle_deg: float = 20.0
     tangent_half_window: int = 6
+    fit_half_window_px: int = 40
     border_px: float = 3.0
-    min_crossing_angle_deg: float = 10.0
+    min_crossing_angle_deg: float = 5.0
     min_depth_m: float = 2.0
     max_depth_m: float = 1000.0
     sigma_normal_px: float = 0.05
@@ -128,6 +150,7 @@ class EpipolarParams:
     row_misalignment_px: float = 0.0
     match_tol_px: float = 0.5
     match_nsigma: float = 3.0
+    max_model_scale_px: float = 3.0
     min_match_rows: int = 15
     min_inlier_frac: float = 0.3
     ordering_violation_frac: float = 0.1
@@ -158,7 +181,9 @@ class CatenaryFit:
     s_min_m, s_max_m: observed extent along ``s``, m.
     sag_m:           largest vertical distance between the chord joining the
                      ends of the observed extent and the curve, m.
-    rms_m:           rms 3D distance of the inliers to the curve, m.
+    rms_m:           rms 3D distance of the inliers to the curve, m (with a
+                     known up the points lie on the vertical plane of the
+                     disparity model: only the in-plane misfit).
     n_points:        inlier points.
     vertical_known:  True when ``up_cam`` came from the caller (a true
                      vertical plane), False for the plane of best fit.
@@ -211,14 +236,19 @@ class LineReconstruction:
 
     points_cam:         (N, 3) float64, m, rectified left camera frame.
     line_id:            (N,) int64, index into ``lines``.
-    sigma_z_m:          (N,) float64, m, 1-sigma depth uncertainty.
+    sigma_z_m:          (N,) float64, m, 1-sigma depth uncertainty (of the
+                        disparity model at the point).
     pixels_left:        (N, 2) float64, px, (x, y) of the point in the left
                         rectified image.
-    disparity_px:       (N,) float64, px.
+    disparity_px:       (N,) float64, px: the conductor's disparity model at
+                        the point (its depth is ``f B / disparity_px``).
     crossing_angle_rad: (N,) float64, rad in [0, pi/2], tangent vs row.
     lines:              tuple of CatenaryFit, one per conductor.
     stats:              dict of counts (curves, crossings dropped for the
                         angle, ambiguous matches, fit outliers, ...).
+    disparity_measured_px: (N,) float64, px: ``xL - xR`` of the row's two
+                        crossings (noisy at shallow crossings: ``sigma_x =
+                        sigma_n / sin theta``).
     """
 
     points_cam: np.ndarray
@@ -229,6 +259,7 @@ class LineReconstruction:
     crossing_angle_rad: np.ndarray
     lines: tuple[CatenaryFit, ...]
     stats: dict = field(default_factory=dict)
+    disparity_measured_px: np.ndarray | None = None
 
 
 # --------------------------------------------------------------------------
@@ -313,7 +344,7 @@ class EpipolarLineReconstructor:
         xr = _crossings(curves_r, p, left.shape)
         stats = {"curves_left": len(curves_l), "curves_right": len(curves_r),
                  "crossings_left": len(xl["row"]), "crossings_right": len(xr["row"])}
-        matches, mstats = _match(xl, xr, f * b, p)
+        matches, mstats = _match(xl, xr, f * b, p, (f, cx, cy, up))
         stats.update(mstats)
         return _triangulate_and_fit(matches, xl, f, cx, cy, b, up, p, stats)
 
@@ -337,7 +368,9 @@ def _prob(prob, mask, name) -> np.ndarray:
     a = np.asarray(prob, dtype=np.float32)
     if a.shape != mask.shape:
         raise ShapeError(f"{name}: shape {a.shape} differs from the centreline {mask.shape}")
-    return np.nan_to_num(a, nan=0.0)
+    if not math.isfinite(float(a.sum())):          # cheap check; repair only when needed
+        a = np.nan_to_num(a, nan=0.0, posinf=1.0, neginf=0.0)
+    return a
 
 
 # --------------------------------------------------------------------------
@@ -348,37 +381,33 @@ def _prob(prob, mask, name) -> np.ndarray:
 _RING = ((-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1))
 
 
-def _shift(pad: np.ndarray, dy: int, dx: int, shape) -> np.ndarray:
-    h, w = shape
-    return pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
-
-
-def _unstair(mask: np.ndarray) -> np.ndarray:
+def _unstair(pad: np.ndarray, ys: np.ndarray, xs: np.ndarray):
     """Drop the staircase corners a thinning leaves (a pixel whose two
     adjacent 4-neighbours are set while the opposite side is empty): the
-    curve stays 8-connected and an interior pixel then has 2 neighbours."""
-    m = mask.copy()
-    # (4-neighbour a, 4-neighbour b, the three opposite pixels that must be empty)
+    curve stays 8-connected and an interior pixel then has 2 neighbours.
+    Works on the set pixels only (a centreline mask is sparse): ``pad`` is
+    the mask padded by 1 (updated in place), ``ys, xs`` its set pixels;
+    returns the remaining ones."""
+    # (4-neighbour a, 4-neighbour b, the three opposite pixels that must be empty), (dy, dx)
     cases = (((0, -1), (1, 0), ((-1, 0), (0, 1), (-1, 1))),
              ((0, 1), (1, 0), ((-1, 0), (0, -1), (-1, -1))),
              ((0, -1), (-1, 0), ((1, 0), (0, 1), (1, 1))),
              ((0, 1), (-1, 0), ((1, 0), (0, -1), (1, -1))))
     for na, nb, empty in cases:
-        pad = np.pad(m, 1)
-        hit = m & _shift(pad, *na, m.shape) & _shift(pad, *nb, m.shape)
+        hit = pad[ys, xs] & pad[ys + na[0], xs + na[1]] & pad[ys + nb[0], xs + nb[1]]
         for e in empty:
-            hit &= ~_shift(pad, *e, m.shape)
-        m &= ~hit
-    return m
+            hit &= ~pad[ys + e[0], xs + e[1]]
+        pad[ys[hit], xs[hit]] = False
+    keep = pad[ys, xs]
+    return ys[keep], xs[keep]
 
 
-def _junctions(mask: np.ndarray) -> np.ndarray:
-    """(H, W) bool: pixels of an unstaired skeleton with 3+ neighbours."""
-    pad = np.pad(mask, 1)
-    count = np.zeros(mask.shape, np.int32)
+def _junctions(pad: np.ndarray, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
+    """(N,) bool: which set pixels of an unstaired skeleton have 3+ neighbours."""
+    count = np.zeros(len(ys), np.int32)
     for dy, dx in _RING:
-        count += _shift(pad, dy, dx, mask.shape)
-    return mask & (count >= 3)
+        count += pad[ys + dy, xs + dx]
+    return count >= 3
 
 
 @dataclass
@@ -395,14 +424,27 @@ def _order(pts: np.ndarray) -> np.ndarray:
 
 
 def _curves(mask: np.ndarray, prob: np.ndarray, min_len: float, p: EpipolarParams) -> list[_Curve]:
-    mask = _unstair(mask)
+    ys, xs = np.nonzero(mask)
+    pad = np.zeros((mask.shape[0] + 2, mask.shape[1] + 2), bool)
+    ys, xs = ys + 1, xs + 1
+    pad[ys, xs] = True
+    ys, xs = _unstair(pad, ys, xs)
     # cut junctions with their ring, so no branch stays attached diagonally
-    junction = cv2.dilate(_junctions(mask).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-    cut = mask & ~junction
-    n, labels = cv2.connectedComponents(cut.astype(np.uint8), connectivity=8)
+    junc = _junctions(pad, ys, xs)
+    if junc.any():
+        jimg = np.zeros_like(pad)
+        jimg[ys[junc], xs[junc]] = True
+        near = np.zeros(len(ys), bool)
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                near |= jimg[ys + dy, xs + dx]
+        ys, xs = ys[~near], xs[~near]
+    ys, xs = ys - 1, xs - 1
+    cut = np.zeros(mask.shape, np.uint8)
+    cut[ys, xs] = 1
+    n, labels = cv2.connectedComponents(cut, connectivity=8)
     if n <= 1:
         return []
-    ys, xs = np.nonzero(labels)
     lab = labels[ys, xs]
     order = np.argsort(lab, kind="stable")
     bounds = np.searchsorted(lab[order], np.arange(1, n + 1))
@@ -413,7 +455,6 @@ def _curves(mask: np.ndarray, prob: np.ndarray, min_len: float, p: EpipolarParam
         if len(idx) >= 2 * p.tangent_half_window + 3:
             pieces.append(_order(np.column_stack([xs[idx], ys[idx]]).astype(np.float64)))
     pieces = _link(pieces, p)
-    h, w = mask.shape
     out = []
     for pts in pieces:
         if len(pts) < min_len:
@@ -489,26 +530,21 @@ def _sample(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
                      borderValue=0).reshape(x.shape).astype(np.float64)
 
 
-def _vertex(a, c, e, log: bool):
-    """Offset of the peak of three samples at -1, 0, 1 (Gaussian or parabola)."""
-    if log:
-        pos = (a > 1e-6) & (c > 1e-6) & (e > 1e-6)
-        la, lc, le = (np.log(np.where(pos, v, 1.0)) for v in (a, c, e))
-        den = la - 2 * lc + le
-        ok = pos & (den < -1e-9)
-        d_log = 0.5 * (la - le) / np.where(ok, den, -1.0)
+def _vertex(a, c, e):
+    """Offset of the parabola's peak through three samples at -1, 0, 1."""
     den = a - 2 * c + e
     okp = (den < -1e-9) & (c > 0)
     d = np.where(okp, 0.5 * (a - e) / np.where(okp, den, -1.0), 0.0)
-    if log:
-        d = np.where(ok, d_log, d)
     return d, okp
 
 
-def _subpixel(pts: np.ndarray, prob: np.ndarray, k: int) -> np.ndarray:
-    """Centres from the profile across the line: the peak of five samples,
-    a parabola through it, then a Gaussian fit re-centred on that estimate
-    (a three-point fit is least biased near its centre)."""
+def _subpixel(pts: np.ndarray, prob: np.ndarray, k: int, half_px: float = 3.0) -> np.ndarray:
+    """Centres from the profile across the line: the parabola through the
+    peak of five samples, then twice the centroid of the profile over
+    ``+-half_px`` around that estimate, above the profile's lowest sample (a
+    wide or flat-topped profile, a resampled mask or a thick line's
+    probability, has no well-defined peak, and its centroid is unbiased
+    for any symmetric shape)."""
     t = _tangents(pts, k)
     nrm = np.column_stack([-t[:, 1], t[:, 0]])
     offs = np.arange(-2, 3, dtype=np.float64)
@@ -517,15 +553,17 @@ def _subpixel(pts: np.ndarray, prob: np.ndarray, k: int) -> np.ndarray:
     v = _sample(prob, sx.ravel(), sy.ravel()).reshape(len(pts), 5)
     m = 1 + np.argmax(v[:, 1:4], axis=1)                 # peak among -1..1
     r = np.arange(len(pts))
-    d, ok = _vertex(v[r, m - 1], v[r, m], v[r, m + 1], log=False)
+    d, ok = _vertex(v[r, m - 1], v[r, m], v[r, m + 1])
     delta = np.clip(np.where(ok, offs[m] + d, 0.0), -1.5, 1.5)
+    o = np.arange(-half_px, half_px + 1e-9, 0.5)
     for _ in range(2):
         q = pts + delta[:, None] * nrm
-        o3 = np.array([-1.0, 0.0, 1.0])
-        v3 = _sample(prob, (q[:, 0:1] + o3 * nrm[:, 0:1]).ravel(),
-                     (q[:, 1:2] + o3 * nrm[:, 1:2]).ravel()).reshape(len(pts), 3)
-        d, ok = _vertex(v3[:, 0], v3[:, 1], v3[:, 2], log=True)
-        delta = np.clip(delta + np.where(ok, np.clip(d, -0.75, 0.75), 0.0), -2.0, 2.0)
+        vs = _sample(prob, (q[:, 0:1] + o * nrm[:, 0:1]).ravel(),
+                     (q[:, 1:2] + o * nrm[:, 1:2]).ravel()).reshape(len(pts), len(o))
+        wgt = np.maximum(vs - vs.min(axis=1, keepdims=True), 0.0)
+        sw = wgt.sum(axis=1)
+        step = np.where(sw > 1e-9, (wgt * o).sum(axis=1) / np.where(sw > 1e-9, sw, 1.0), 0.0)
+        delta = np.clip(delta + np.clip(step, -0.75, 0.75), -2.0, 2.0)
     return pts + delta[:, None] * nrm
 
 
@@ -535,9 +573,15 @@ def _subpixel(pts: np.ndarray, prob: np.ndarray, k: int) -> np.ndarray:
 
 
 def _crossings(curves: list[_Curve], p: EpipolarParams, shape) -> dict[str, np.ndarray]:
-    """Every (curve, row) crossing: sub-pixel column, angle to the row, sigma."""
+    """Every (curve, row) crossing: sub-pixel column, angle to the row, sigma.
+
+    The column comes from a quadratic fitted to the sub-pixel centres over
+    ``fit_half_window_px`` along the curve (in the curve's principal frame),
+    intersected with the row: at a shallow crossing a centre error ``s_n``
+    becomes ``s_n / sin(theta)`` along the row, so the centres of a long
+    stretch are averaged rather than the few pixels of the row's run."""
     cols = {k: [] for k in ("curve", "row", "x", "theta", "sigma_x", "t")}
-    k = p.tangent_half_window
+    hw = max(int(p.fit_half_window_px), p.tangent_half_window)
     for ci, cv in enumerate(curves):
         rows = cv.pts[:, 1].astype(np.int64)
         n = len(rows)
@@ -545,38 +589,71 @@ def _crossings(curves: list[_Curve], p: EpipolarParams, shape) -> dict[str, np.n
         starts = np.concatenate([[0], brk])
         stops = np.concatenate([brk, [n]])
         mid = (starts + stops - 1) // 2
-        half = (stops - starts) // 2 + k
-        a = np.maximum(mid - half, 0)
-        z = np.minimum(mid + half, n - 1)
-        q = cv.sub - cv.sub[0]
-        cs = lambda v: np.concatenate([[0.0], np.cumsum(v)])  # noqa: E731
-        sx, sy = cs(q[:, 0]), cs(q[:, 1])
-        sxx, sxy, syy = cs(q[:, 0] ** 2), cs(q[:, 0] * q[:, 1]), cs(q[:, 1] ** 2)
-        cnt = (z - a + 1).astype(np.float64)
-        mx = (sx[z + 1] - sx[a]) / cnt
-        my = (sy[z + 1] - sy[a]) / cnt
-        cxx = (sxx[z + 1] - sxx[a]) / cnt - mx ** 2
-        cxy = (sxy[z + 1] - sxy[a]) / cnt - mx * my
-        cyy = (syy[z + 1] - syy[a]) / cnt - my ** 2
-        phi = 0.5 * np.arctan2(2 * cxy, cxx - cyy)
-        tx, ty = np.cos(phi), np.sin(phi)
-        lam2 = np.maximum(0.5 * (cxx + cyy) - np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy ** 2), 0.0)
-        theta = np.arctan2(np.abs(ty), np.abs(tx))
-        good = (cnt >= 3) & (np.abs(ty) > 1e-9)
+        # the curve's principal frame: the curve is a graph q(t) over T
+        cen = cv.sub.mean(axis=0)
+        c0 = cv.sub - cen
+        _, vecs = np.linalg.eigh(c0.T @ c0)
+        T = vecs[:, -1]
+        N = np.array([-T[1], T[0]])
+        tt, nn = c0 @ T, c0 @ N
+        # window of indices around each crossing (sub-pixel centres are ~1 px apart)
+        off = np.arange(-hw, hw + 1)
+        idx = mid[:, None] + off[None, :]
+        valid = (idx >= 0) & (idx < n)
+        idc = np.clip(idx, 0, n - 1)
+        t0 = tt[mid]
+        ts = np.where(valid, tt[idc] - t0[:, None], 0.0)
+        ns = np.where(valid, nn[idc], 0.0)
+        wv = valid.astype(np.float64)
+        cnt = wv.sum(1)
+        sc = np.maximum(np.abs(ts).max(1), 1.0)[:, None]
+        u = ts / sc
+        uw = u * wv
+        u2 = u * uw
+        mom = [wv.sum(1), uw.sum(1), u2.sum(1), (u * u2).sum(1), (u2 * u2).sum(1)]
+        G = np.empty((len(mid), 3, 3))
+        for i in range(3):
+            for j in range(3):
+                G[:, i, j] = mom[i + j]
+        G += np.eye(3)[None] * 1e-9
+        rhs = np.stack([(ns * wv).sum(1), (ns * uw).sum(1), (ns * u2).sum(1)], axis=1)
+        coef = np.linalg.solve(G, rhs[..., None])[..., 0]            # n = c0 + c1 u + c2 u^2
+        res = np.where(valid, ns - (coef[:, 0:1] + coef[:, 1:2] * u + coef[:, 2:3] * u * u), 0.0)
+        rms2 = (res ** 2).sum(1) / np.maximum(cnt - 3, 1.0)
+        # Newton on the row: y(t) = cen_y + (t0 + tau) T_y + q(tau) N_y = row
         y = rows[mid].astype(np.float64)
-        x = np.where(good, mx + cv.sub[0, 0] + (y - my - cv.sub[0, 1]) * tx / np.where(good, ty, 1.0),
-                     np.nan)
+        tau = np.zeros(len(mid))
+        s1 = sc[:, 0]
+        for _ in range(4):
+            uu = tau / s1
+            q = coef[:, 0] + coef[:, 1] * uu + coef[:, 2] * uu * uu
+            dq = (coef[:, 1] + 2 * coef[:, 2] * uu) / s1
+            fy = cen[1] + (t0 + tau) * T[1] + q * N[1] - y
+            dfy = T[1] + dq * N[1]
+            step = fy / np.where(np.abs(dfy) > 1e-9, dfy, 1e-9)
+            tau = np.clip(tau - step, -hw, hw)
+        uu = tau / s1
+        q = coef[:, 0] + coef[:, 1] * uu + coef[:, 2] * uu * uu
+        dq = (coef[:, 1] + 2 * coef[:, 2] * uu) / s1
+        x = cen[0] + (t0 + tau) * T[0] + q * N[0]
+        yy = cen[1] + (t0 + tau) * T[1] + q * N[1]
+        tan = T[None, :] + dq[:, None] * N[None, :]
+        tan /= np.linalg.norm(tan, axis=1, keepdims=True)
+        theta = np.arctan2(np.abs(tan[:, 1]), np.abs(tan[:, 0]))
+        good = ((cnt >= 2 * p.tangent_half_window + 1) & (np.abs(yy - y) < 1e-3)
+                & (np.abs(tau) < 0.5 * hw + 2))
         good &= ((x >= p.border_px) & (x <= shape[1] - 1 - p.border_px)
                  & (y >= p.border_px) & (y <= shape[0] - 1 - p.border_px))
-        sigma_n = np.sqrt(p.sigma_normal_px ** 2 + lam2 / cnt)
-        good &= np.sqrt(lam2) <= p.max_sigma_normal_px
+        # the centre of a quadratic over cnt points: ~ 1.5 sigma / sqrt(cnt)
+        sigma_n = np.sqrt(p.sigma_normal_px ** 2 + 2.25 * rms2 / cnt)
+        good &= np.sqrt(rms2) <= p.max_sigma_normal_px
         sigma_x = sigma_n / np.maximum(np.sin(theta), 1e-6)
-        # along-curve coordinate of the crossing: its index (monotone along the curve)
         cols["curve"].append(np.full(int(good.sum()), ci))
         cols["row"].append(rows[mid][good])
         cols["x"].append(x[good])
         cols["theta"].append(theta[good])
         cols["sigma_x"].append(sigma_x[good])
+        # along-curve coordinate of the crossing: its index (monotone along the curve)
         cols["t"].append(mid[good].astype(np.float64))
     dtypes = {"curve": np.int64, "row": np.int64}
     return {c: (np.concatenate(v).astype(dtypes.get(c, np.float64)) if v
@@ -596,7 +673,8 @@ class _Cand:
     ir: np.ndarray        # right crossing ids
     d: np.ndarray         # measured disparity, px
     d_model: np.ndarray   # model disparity, px
-    sigma_d: np.ndarray   # px
+    sigma_d: np.ndarray   # px, one measured disparity
+    sigma_m: np.ndarray   # px, the model disparity
 
     @property
     def weight(self) -> int:
@@ -616,12 +694,40 @@ def _pairs_same_row(rows_l: np.ndarray, idx_l: np.ndarray, rows_r: np.ndarray, i
     return li, ids[start + within]
 
 
-def _fit_pair(xl, xr, il, ir, fb, p: EpipolarParams, rng, max_models: int = 3) -> list[_Cand]:
+def _model_basis(x, y, geom):
+    """(N, 3) design of the disparity model at left pixels (x, y).
+
+    Without ``up``: ``d = a x + b y + c`` (a conductor in any plane). With it
+    the conductor's plane is vertical, ``n . X = rho`` with ``n`` normal to
+    up, so ``d = f B (n . r) / rho`` with the ray ``r = ((x - cx) / f,
+    (y - cy) / f, 1)``: linear in two weights on ``e1 . r`` and ``e2 . r``
+    (``e1, e2`` spanning the horizontal). The third column is zero then, and
+    the model has the two degrees of freedom the geometry allows, which also
+    removes the affine model's freedom along a straight line's image."""
+    f, cx, cy, up = geom
+    if up is None:
+        return np.column_stack([(x - cx) / f, (y - cy) / f, np.ones(len(x))])
+    r = np.column_stack([(x - cx) / f, (y - cy) / f, np.ones(len(x))])
+    e1 = np.array([0.0, 0.0, 1.0]) - up[2] * up
+    if np.linalg.norm(e1) < 1e-6:                     # looking straight down
+        e1 = np.array([1.0, 0.0, 0.0]) - up[0] * up
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(up, e1)
+    return np.column_stack([r @ e1, r @ e2, np.zeros(len(x))])
+
+
+def _fit_pair(xl, xr, il, ir, fb, p: EpipolarParams, rng, geom, max_models: int = 8) -> list[_Cand]:
     """Disparity models of one (left curve, right curve) pairing.
 
-    Sequential: a model is fitted, its matches removed, and the rest tried
-    again, so a curve that is two conductors at different depths in one
-    view (collinear there, apart in the other) yields one model each."""
+    Sequential: a model is fitted with the tight gate, its matches removed,
+    and the rest tried again. Models that interleave along the curve are one
+    conductor whose centres wander more than their sigma (a real detector's,
+    a resampled mask's): the same two curves cannot match at two depths on
+    alternate rows. They are refitted as one over their stretch with the
+    gate widened to the residuals' robust scale. Models on separate
+    stretches stay apart: a curve that is two conductors at different
+    depths in one view (collinear there, apart in the other) yields one
+    model each."""
     d = xl["x"][il] - xr["x"][ir]
     dmin, dmax = fb / p.max_depth_m, fb / p.min_depth_m
     keep = (d >= dmin) & (d <= dmax)
@@ -630,63 +736,119 @@ def _fit_pair(xl, xr, il, ir, fb, p: EpipolarParams, rng, max_models: int = 3) -
     sd = np.sqrt(xl["sigma_x"][il] ** 2 + xr["sigma_x"][ir] ** 2
                  + (p.row_misalignment_px / np.maximum(np.tan(theta), 1e-6)) ** 2)
     tol = np.maximum(p.match_tol_px, p.match_nsigma * sd)
-    x0, y0 = xl["x"][il], xl["row"][il].astype(np.float64)
-    A = np.column_stack([(x0 - x0.mean()) / 100.0, (y0 - y0.mean()) / 100.0, np.ones(len(d))]) \
-        if len(d) else np.zeros((0, 3))
+    A = _model_basis(xl["x"][il], xl["row"][il].astype(np.float64), geom)
     t = xl["t"][il]
     avail = np.ones(len(d), bool)
-    out = []
+    models = []
     for _ in range(max_models):
         idx = np.flatnonzero(avail)
-        n_rows = len(np.unique(xl["row"][il[idx]]))
-        if n_rows < p.min_match_rows:
+        if len(np.unique(xl["row"][il[idx]])) < p.min_match_rows:
             break
-        found = _one_model(d, t, tol, sd, A, idx, p, rng)
+        found = _one_model(d, t, tol, sd, A, idx, p, rng, theta, widen=False)
+        if found is None or len(found[0]) < p.min_match_rows:
+            break
+        models.append(found[0])
+        avail &= ~np.isin(il, il[found[0]]) & ~np.isin(ir, ir[found[0]])
+    # group the models that interleave along the curve (largest first); one
+    # interleaving with several separate groups is leftovers of both: dropped
+    groups: list[list[int]] = []
+    for a in sorted(range(len(models)), key=lambda i: -len(models[i])):
+        ta = t[models[a]]
+        la, ha = np.percentile(ta, 2), np.percentile(ta, 98)
+        hits = []
+        for gi, g in enumerate(groups):
+            tg = t[np.concatenate([models[i] for i in g])]
+            lo, hi = np.percentile(tg, 2), np.percentile(tg, 98)
+            if np.mean((ta > lo) & (ta < hi)) > 0.2 or np.mean((tg > la) & (tg < ha)) > 0.2:
+                hits.append(gi)
+        if not hits:
+            groups.append([a])
+        elif len(hits) == 1:
+            groups[hits[0]].append(a)
+    out = []
+    for g in groups:
+        members = np.concatenate([models[i] for i in g])
+        lo, hi = t[members].min(), t[members].max()
+        span = np.flatnonzero((t >= lo) & (t <= hi))
+        n_rows = len(np.unique(xl["row"][il[span]]))
+        found = _one_model(d, t, tol, sd, A, span, p, rng, theta, widen=True,
+                           start=np.isin(span, members))
         if found is None:
-            break
-        sel, model, res = found
+            continue
+        sel, model, res, sig_m = found
         # one match per crossing: the smallest residual wins
         o = np.argsort(res, kind="stable")
-        sel, model = sel[o], model[o]
+        sel, model, sig_m = sel[o], model[o], sig_m[o]
         _, first = np.unique(il[sel], return_index=True)
-        sel, model = sel[first], model[first]
+        sel, model, sig_m = sel[first], model[first], sig_m[first]
         _, first = np.unique(ir[sel], return_index=True)
-        sel, model = sel[first], model[first]
+        sel, model, sig_m = sel[first], model[first], sig_m[first]
         o = np.argsort(sel)
-        sel, model = sel[o], model[o]
+        sel, model, sig_m = sel[o], model[o], sig_m[o]
         if len(sel) < p.min_match_rows or len(sel) < p.min_inlier_frac * n_rows:
-            break
+            continue
         out.append(_Cand(int(xl["curve"][il[0]]), int(xr["curve"][ir[0]]), il[sel], ir[sel],
-                         d[sel], model, sd[sel]))
-        # its crossings are taken: no other model of this pairing may use them
-        avail &= ~np.isin(il, il[sel]) & ~np.isin(ir, ir[sel])
+                         d[sel], model, sd[sel], sig_m))
     return out
 
 
-def _one_model(d, t, tol, sd, A, idx, p: EpipolarParams, rng):
-    """2-point RANSAC on d(t) (smooth along the curve), then reweighted
-    ``d = a x + b y + c`` (exact for a planar conductor) over ``idx``.
-    Returns (selected indices, their model disparities) or None."""
+def _one_model(d, t, tol, sd, A, idx, p: EpipolarParams, rng, theta, widen: bool,
+               start: np.ndarray | None = None):
+    """The planar model (:func:`_model_basis`) by reweighted least squares
+    over ``idx``, started from ``start`` (bool over idx) or else from a
+    2-point RANSAC on d(t) (smooth along the curve).
+
+    ``widen``: the inlier gate widens to 3 robust sigmas of the residuals
+    (at most ``max_model_scale_px``): centres that wander smoothly across
+    the line by a fraction of a pixel, an error the local fit cannot see and
+    the crossing angle multiplies, but that the model over the whole curve
+    averages. Returns (selected indices, model disparities, |residuals|,
+    model sigmas) or None."""
     m = len(idx)
     dd, tt, tl = d[idx], t[idx], tol[idx]
-    s1 = rng.integers(0, m, p.ransac_iters)
-    s2 = rng.integers(0, m, p.ransac_iters)
-    dt = tt[s2] - tt[s1]
-    slope = np.where(dt != 0, (dd[s2] - dd[s1]) / np.where(dt != 0, dt, 1.0), 0.0)
-    pred = dd[s1][:, None] + slope[:, None] * (tt[None, :] - tt[s1][:, None])
-    score = (np.abs(dd[None, :] - pred) < tl[None, :]).sum(axis=1)
-    best = int(np.argmax(score))
-    inl = np.abs(dd - pred[best]) < tl
-    model = pred[best]
-    for _ in range(4):
+    if start is None:
+        s1 = rng.integers(0, m, p.ransac_iters)
+        s2 = rng.integers(0, m, p.ransac_iters)
+        dt = tt[s2] - tt[s1]
+        slope = np.where(dt != 0, (dd[s2] - dd[s1]) / np.where(dt != 0, dt, 1.0), 0.0)
+        pred = dd[s1][:, None] + slope[:, None] * (tt[None, :] - tt[s1][:, None])
+        score = (np.abs(dd[None, :] - pred) < tl[None, :]).sum(axis=1)
+        best = int(np.argmax(score))
+        inl = np.abs(dd - pred[best]) < tl
+    else:
+        inl = start.copy()
+    Ai, sdi = A[idx], sd[idx]
+    r = np.zeros(m)
+    for _ in range(8):
         if inl.sum() < 3:
             return None
-        w = 1.0 / sd[idx][inl]
-        coef, *_ = np.linalg.lstsq(A[idx][inl] * w[:, None], dd[inl] * w, rcond=1e-8)
-        model = A[idx] @ coef
-        inl = np.abs(dd - model) < tl
+        w = 1.0 / sdi[inl]
+        coef, *_ = np.linalg.lstsq(Ai[inl] * w[:, None], dd[inl] * w, rcond=1e-10)
+        model = Ai @ coef
+        r = dd - model
+        gate = tl
+        if widen:
+            scale = min(1.4826 * float(np.median(np.abs(r[inl]))), p.max_model_scale_px / 3.0)
+            gate = np.maximum(tl, 3.0 * scale)
+        new = np.abs(r) < gate
+        if np.array_equal(new, inl):
+            break
+        inl = new
+    if inl.sum() < 3:
+        return None
     sel = np.flatnonzero(inl)
-    return idx[sel], model[sel], np.abs(dd - model)[sel]
+    # the model's own uncertainty: least-squares covariance, scaled by the
+    # residuals (chi^2 / dof, at least 1) and by the rows one crossing's
+    # fit window spans (neighbouring crossings share their centres); a
+    # residual row misalignment is a bias the fit cannot average
+    w = 1.0 / sdi[inl]
+    Aw = Ai[inl] * w[:, None]
+    chi2 = float(((r[inl] * w) ** 2).sum()) / max(int(inl.sum()) - 3, 1)
+    n_corr = max(1.0, 2.0 * p.fit_half_window_px * float(np.median(np.sin(theta[idx][inl]))))
+    cov = np.linalg.pinv(Aw.T @ Aw, rcond=1e-10) * max(chi2, 1.0) * n_corr
+    var = np.maximum(np.einsum("ni,ij,nj->n", Ai[sel], cov, Ai[sel]), 0.0)
+    var += (p.row_misalignment_px / np.maximum(np.tan(theta[idx][sel]), 1e-6)) ** 2
+    return idx[sel], model[sel], np.abs(r)[sel], np.sqrt(var)
 
 
 def _order_conflict(a: _Cand, b: _Cand, xl, xr, frac: float) -> tuple[bool, np.ndarray, np.ndarray]:
@@ -728,7 +890,7 @@ def _best_set(weights: list[int], conflict: np.ndarray, max_nodes: int = 50000) 
     return sorted(order[i] for i in best[1])
 
 
-def _match(xl, xr, fb, p: EpipolarParams):
+def _match(xl, xr, fb, p: EpipolarParams, geom):
     stats = {"dropped_angle": 0, "candidates": 0, "pairings": 0, "ambiguous": 0,
              "order_swaps": 0, "ambiguous_alternative": 0}
     min_th = math.radians(p.min_crossing_angle_deg)
@@ -744,7 +906,7 @@ def _match(xl, xr, fb, p: EpipolarParams):
             a, b = _pairs_same_row(xl["row"][sl], sl, xr["row"][sr], sr)
             if len(a) < p.min_match_rows:
                 continue
-            cands.extend(_fit_pair(xl, xr, a, b, fb, p, rng))
+            cands.extend(_fit_pair(xl, xr, a, b, fb, p, rng, geom))
     stats["candidates"] = len(cands)
     if not cands:
         return [], stats
@@ -794,7 +956,8 @@ def _match(xl, xr, fb, p: EpipolarParams):
     out = []
     for c, k in zip(chosen, keep):
         if k.sum() >= p.min_match_rows:
-            out.append(_Cand(c.li, c.rj, c.il[k], c.ir[k], c.d[k], c.d_model[k], c.sigma_d[k]))
+            out.append(_Cand(c.li, c.rj, c.il[k], c.ir[k], c.d[k], c.d_model[k], c.sigma_d[k],
+                             c.sigma_m[k]))
     return out, stats
 
 
@@ -935,11 +1098,11 @@ def _triangulate_and_fit(matches, xl, f, cx, cy, b, up, p: EpipolarParams, stats
     for c in matches:
         x = xl["x"][c.il]
         y = xl["row"][c.il].astype(np.float64)
-        z = f * b / c.d
+        z = f * b / c.d_model      # the planar model: per-row disparities are noisy at shallow crossings
         pts = np.column_stack([(x - cx) * z / f, (y - cy) * z / f, z])
-        sig = z ** 2 * c.sigma_d / (f * b)
-        frags.append({"pts": pts, "sig": sig, "px": np.column_stack([x, y]), "d": c.d,
-                      "th": xl["theta"][c.il]})
+        sig = z ** 2 * c.sigma_m / (f * b)
+        frags.append({"pts": pts, "sig": sig, "px": np.column_stack([x, y]), "d": c.d_model,
+                      "dm": c.d, "sd": c.sigma_d, "th": xl["theta"][c.il]})
     # fit; a fragment's outliers that are a conductor of their own (two
     # conductors joined in the image and matched with one model) are split off
     queue = [(fr, 0) for fr in frags]
@@ -968,9 +1131,14 @@ def _triangulate_and_fit(matches, xl, f, cx, cy, b, up, p: EpipolarParams, stats
             for j in range(i + 1, len(frags)):
                 if fits[i][0] is None or fits[j][0] is None:
                     continue
-                if (_on_curve(frags[j], fits[i][0], p) and _on_curve(frags[i], fits[j][0], p)
+                # the longer fragment's curve extrapolates better (the shorter's plane
+                # and curvature are less certain)
+                long_fit = fits[i][0] if len(frags[i]["pts"]) >= len(frags[j]["pts"]) else fits[j][0]
+                short = frags[j] if long_fit is fits[i][0] else frags[i]
+                if (_on_curve(short, long_fit, p)
                         and not _overlap(frags[i], frags[j], fits[i][0])):
-                    frags[i] = {k: np.concatenate([frags[i][k], frags[j][k]]) for k in frags[i]}
+                    frags[i] = _replane({k: np.concatenate([frags[i][k], frags[j][k]])
+                                         for k in frags[i]}, f, cx, cy, b, up, p)
                     del frags[j], fits[j]
                     fits[i] = _fit_fragment(frags[i]["pts"], frags[i]["sig"], up, p)
                     merged = True
@@ -991,7 +1159,7 @@ def _triangulate_and_fit(matches, xl, f, cx, cy, b, up, p: EpipolarParams, stats
         keep.append((fr, inl, origin, u, v, known, params, s))
     stats["fit_outliers"] = n_out
     keep.sort(key=lambda k: (float(np.median(k[0]["px"][k[1], 1])), float(np.median(k[0]["px"][k[1], 0]))))
-    lines, cols = [], {k: [] for k in ("pts", "sig", "px", "d", "th", "id")}
+    lines, cols = [], {k: [] for k in ("pts", "sig", "px", "d", "dm", "th", "id")}
     for lid, (fr, inl, origin, u, v, known, params, s) in enumerate(keep):
         c_, m_, k_ = params
         s0, s1 = float(s.min()), float(s.max())
@@ -1002,16 +1170,43 @@ def _triangulate_and_fit(matches, xl, f, cx, cy, b, up, p: EpipolarParams, stats
         lines.append(CatenaryFit(lid, origin, u, v, c_, m_, k_, s0, s1,
                                  float(np.max(chord - hg)), float(np.sqrt(np.mean(r ** 2))),
                                  int(inl.sum()), known))
-        for key in ("pts", "sig", "px", "d", "th"):
+        for key in ("pts", "sig", "px", "d", "dm", "th"):
             cols[key].append(fr[key][inl])
         cols["id"].append(np.full(int(inl.sum()), lid, np.int64))
     if not lines:
         z3 = np.zeros((0, 3))
         return LineReconstruction(z3, np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 2)),
-                                  np.zeros(0), np.zeros(0), (), stats)
+                                  np.zeros(0), np.zeros(0), (), stats, np.zeros(0))
     cat = {k: np.concatenate(v) for k, v in cols.items()}
     return LineReconstruction(cat["pts"], cat["id"], cat["sig"], cat["px"], cat["d"], cat["th"],
-                              tuple(lines), stats)
+                              tuple(lines), stats, cat["dm"])
+
+
+def _replane(fr, f, cx, cy, b, up, p: EpipolarParams):
+    """One disparity model for merged fragments (pieces of one conductor,
+    each with its own model): refitted over all their measured disparities,
+    and the points re-triangulated with it."""
+    x, y = fr["px"][:, 0], fr["px"][:, 1]
+    A = _model_basis(x, y, (f, cx, cy, up))
+    tol = np.maximum(p.match_tol_px, p.match_nsigma * fr["sd"])
+    idx = np.arange(len(x))
+    found = _one_model(fr["dm"], idx.astype(np.float64), tol, fr["sd"], A, idx, p, None,
+                       fr["th"], widen=True, start=np.ones(len(x), bool))
+    if found is None or len(found[0]) < 0.8 * len(x):
+        return fr
+    w = 1.0 / fr["sd"][found[0]]
+    coef, *_ = np.linalg.lstsq(A[found[0]] * w[:, None], fr["dm"][found[0]] * w, rcond=1e-10)
+    d = A @ coef
+    if not np.all(d > 0):
+        return fr
+    out = dict(fr)
+    z = f * b / d
+    out["pts"] = np.column_stack([(x - cx) * z / f, (y - cy) * z / f, z])
+    out["d"] = d
+    sig_m = np.full(len(x), float(np.median(found[3])))
+    sig_m[found[0]] = found[3]
+    out["sig"] = z ** 2 * sig_m / (f * b)
+    return out
 
 
 def _overlap(fa, fb, fit) -> bool:

@@ -301,7 +301,8 @@ def test_line_nearly_parallel_to_rows_is_dropped():
     flat = Conductor(np.array([0.0, 2.0, 22.0]), along2, up, 5000.0)
     cs = [steep, flat]
     cl, cr, pl, pr = render_pair(cs, CAL_2000)
-    res = EpipolarLineReconstructor().reconstruct_lines(cl, cr, CAL_2000, pl, pr, up_cam=up)
+    res = EpipolarLineReconstructor(min_crossing_angle_deg=10.0).reconstruct_lines(
+        cl, cr, CAL_2000, pl, pr, up_cam=up)
     z_true, which, _ = truth_on_rays(res, cs, CAL_2000)
     assert res.stats["curves_left"] >= 2            # both found (cut where they cross)
     assert res.stats["dropped_angle"] > 50          # a 5 deg line crosses ~110 rows
@@ -459,3 +460,89 @@ def test_empty_and_bad_inputs():
         rec.reconstruct(empty, empty, CAL_2000, up_cam=np.zeros(2))
     with pytest.raises(PluginError):
         rec.reconstruct(empty, empty, Calib(2000.0, 640.0, 480.0, 0.0))
+
+
+# --------------------------------------------------------------------------
+# a shallow crossing seen from above (the survey profile's lower pair)
+# --------------------------------------------------------------------------
+
+CAL_SURVEY = Calib(4320.0, W / 2, H / 2, 0.101)
+
+
+def draw_wandering(conductors, calib, right: bool, amp_px: float, seed: int):
+    """Like draw(), but each centreline wanders smoothly across the rows by
+    up to amp_px (period ~300 px, its own phase per view and conductor): the
+    low-frequency centre error of a resampled mask or of a real detector."""
+    rng = np.random.default_rng(seed)
+    img = np.zeros((H, W), np.uint8)
+    f, b = calib.focal_px, calib.baseline_m
+    for c in conductors:
+        p = c.points(np.linspace(c.s_min_m, c.s_max_m, 8001))
+        x = f * p[:, 0] / p[:, 2] + calib.cx_px
+        y = f * p[:, 1] / p[:, 2] + calib.cy_px
+        if right:
+            x = x - f * b / p[:, 2]
+        ph, per = rng.uniform(0, 2 * math.pi), rng.uniform(250, 350)
+        y = y + amp_px * np.sin(2 * math.pi * x / per + ph)
+        keep = (x > -50) & (x < W + 50) & (y > -50) & (y < H + 50)
+        pts = np.round(np.column_stack([x[keep], y[keep]]) * 16).astype(np.int32)
+        cv2.polylines(img, [pts.reshape(-1, 1, 2)], False, 255, 1, cv2.LINE_AA, 4)
+    prob = cv2.GaussianBlur(img.astype(np.float32) / 255.0, (0, 0), 0.8)
+    prob /= max(float(prob.max()), 1e-6)
+    centre = cv2.ximgproc.thinning(((prob > 0.25) * 255).astype(np.uint8)) > 0
+    return prob, centre
+
+
+def survey_bundle():
+    """Two sub-conductors 0.4 m apart, 34 m away, the camera 45 deg down and
+    rolled 9 deg: the lines cross the rows at ~9 deg, disparity ~12.8 px, so
+    their right images are only ~2 px across the line from the left ones."""
+    pitch, roll = math.radians(45.0), math.radians(9.0)
+    up0 = np.array([0.0, -math.cos(pitch), -math.sin(pitch)])
+    along0 = np.array([1.0, 0.0, 0.0])
+    rz = np.array([[math.cos(roll), -math.sin(roll), 0.0], [math.sin(roll), math.cos(roll), 0.0],
+                   [0.0, 0.0, 1.0]])
+    up, along = rz @ up0, rz @ along0
+    side = np.cross(up, along)
+    cs = [Conductor(np.array([0.0, 0.0, 34.0]) + o * side, along, up, 1500.0, -10.0, 10.0)
+          for o in (-0.2, 0.2)]
+    return cs, up
+
+
+def curve_error_m(line, truth):
+    """(median, max) m distance of the fitted curve to the true conductor."""
+    s = np.linspace(line.s_min_m, line.s_max_m, 60)
+    fit_pts = line.points_at(s)
+    true_pts = truth.points(np.linspace(truth.s_min_m, truth.s_max_m, 40001))
+    d = np.min(np.linalg.norm(fit_pts[:, None] - true_pts[None, ::8], axis=2), axis=1)
+    return float(np.median(d)), float(d.max())
+
+
+@pytest.mark.parametrize("amp_px, median_m", [(0.0, 0.05), (0.15, 0.3)])
+def test_shallow_crossing_bundle_one_line_each(amp_px, median_m):
+    """At 9 deg a centre error s_n is s_n / sin(9 deg) = 6.4 s_n along the row:
+    row-by-row disparities scatter by px. The disparity model of the whole
+    curve (the vertical plane through up) still gives the depth: one line per
+    sub-conductor (no ghost models from the scatter), on its true curve."""
+    cs, up = survey_bundle()
+    pl, cl = draw_wandering(cs, CAL_SURVEY, False, amp_px, 1)
+    pr, cr = draw_wandering(cs, CAL_SURVEY, True, amp_px, 2)
+    res = EpipolarLineReconstructor().reconstruct_lines(cl, cr, CAL_SURVEY, pl, pr, up_cam=up)
+    theta = np.degrees(np.median(res.crossing_angle_rad))
+    assert 7.0 < theta < 11.0
+    assert len(res.lines) == 2, [(ln.n_points, ln.length_m) for ln in res.lines]
+    z_true, which, _ = truth_on_rays(res, cs, CAL_SURVEY)
+    amap = assignment(res, which)
+    assert sorted(amap.values()) == [0, 1]
+    for lid, line in enumerate(res.lines):
+        med, _ = curve_error_m(line, cs[amap[lid]])
+        assert med < median_m, (amp_px, med)
+        assert line.length_m > 6.0                 # the whole visible stretch, not a piece
+    # depth is the model's: z = f B / disparity_px, and its sigma covers the error
+    f, b = CAL_SURVEY.focal_px, CAL_SURVEY.baseline_m
+    np.testing.assert_allclose(res.points_cam[:, 2], f * b / res.disparity_px)
+    assert np.mean(np.abs(res.points_cam[:, 2] - z_true) < 3 * res.sigma_z_m) > 0.95
+    # the measured per-row disparities scatter far more than the model's error
+    err_meas = res.disparity_measured_px - f * b / z_true
+    err_model = res.disparity_px - f * b / z_true
+    assert np.std(err_model) < 0.5 * np.std(err_meas)

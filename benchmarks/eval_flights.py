@@ -1,0 +1,71 @@
+"""End-to-end accuracy on synthetic flights with ground truth (issue 4 targets).
+
+Renders (or reuses, see fixtures.sim.cached_flight) one flight per
+scene:profile:seed, runs it through `clearance onboard run`'s chain into a
+fresh store and compares with its groundtruth/ (`clearance eval flight`).
+
+    .venv/bin/python benchmarks/eval_flights.py                      # the default set
+    .venv/bin/python benchmarks/eval_flights.py farmland:survey:1 village:published:2
+    .venv/bin/python benchmarks/eval_flights.py --dir /tmp/my-flight  # an existing folder
+
+Targets (issue 4), over measurements with a clearance: MAE <= 0.15 m, p95 <=
+0.4 m, >= 95 % on a true conductor; survey: every violating obstacle
+confirmed; published: none judged safe near a violating obstacle; no false
+violation track.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+DEFAULT = ("farmland:survey:1", "village:survey:2", "riverhill:survey:3", "farmland:published:1")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("specs", nargs="*", help="scene:profile:seed (default: a mixed set)")
+    ap.add_argument("--dir", action="append", default=[], help="an existing flight folder")
+    ap.add_argument("--keyframes", type=int, default=6)
+    ap.add_argument("--ground-scale", type=float, default=None, help="PipelineConfig.ground_scale")
+    args = ap.parse_args(argv)
+
+    from clearance_engine.corridor import load_corridor
+    from clearance_engine.evaluation import evaluate_flight
+    from clearance_engine.fixtures.sim import cached_flight
+    from clearance_engine.onboard.pipeline import PipelineConfig
+    from clearance_engine.onboard.run import resolve_rules, run_flight
+    from clearance_engine.store import FindingsStore
+
+    flights = [(Path(d).name, Path(d)) for d in args.dir]
+    specs = args.specs or ([] if args.dir else list(DEFAULT))
+    for spec in specs:
+        scene, profile, seed = spec.split(":")
+        t0 = time.perf_counter()
+        path = cached_flight(scene, int(seed), profile, keyframes=args.keyframes)
+        print(f"# {spec}: {path} ({time.perf_counter() - t0:.0f} s to render or find)", file=sys.stderr)
+        flights.append((spec, path))
+    config = PipelineConfig() if args.ground_scale is None else PipelineConfig(ground_scale=args.ground_scale)
+
+    head = (f"{'flight':<26} {'meas':>5} {'w/clr':>5} {'on-cond%':>8} {'MAE m':>6} {'p95 m':>6} "
+            f"{'bias m':>7} {'violating':>9} {'confirmed':>9} {'false trk':>9} {'false safe':>10} "
+            f"{'safe near':>9} {'s/frame':>7}")
+    print(head)
+    for name, path in flights:
+        with tempfile.TemporaryDirectory() as tmp:
+            db = Path(tmp) / "findings.db"
+            summary = run_flight(path, db, config=config)
+            with FindingsStore(db, create=False) as store:
+                ev = evaluate_flight(path, store, resolve_rules(load_corridor(path / "corridor.yaml")))
+        lat = summary.total_latency_s.get("median", float("nan"))
+        print(f"{name:<26} {ev.measurements:>5} {ev.with_clearance:>5} {ev.on_true_conductor_pct:>8.1f} "
+              f"{ev.clearance_mae_m:>6.3f} {ev.clearance_p95_m:>6.3f} {ev.clearance_bias_m:>+7.3f} "
+              f"{len(ev.violating_obstacles):>9} {len(ev.found_confirmed):>9} {len(ev.false_tracks):>9} "
+              f"{ev.false_safe:>10} {ev.safe_near_violation:>9} {lat:>7.2f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
