@@ -47,3 +47,24 @@ def test_conductor_points_are_sampled_on_the_fitted_curve():
     assert len(pts) == 41 and set(ids.tolist()) == {0}
     np.testing.assert_allclose(pts[:, 2], 30.0)          # on the fit, not the raw rows at 33 m
     np.testing.assert_allclose(np.diff(pts[:, 0]), 0.5)
+
+
+def test_cross_profile_peaks_on_the_line_not_on_the_drawn_band():
+    from clearance_engine.onboard.pipeline import cross_profile
+
+    h, w = 60, 80
+    y = np.arange(h, dtype=np.float64)[:, None]
+    centre = 30.4                                   # true sub-pixel centre row
+    img = 200.0 - 120.0 * np.exp(-0.5 * ((y - centre) / 1.2) ** 2) * np.ones((1, w))
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    centreline = np.zeros((h, w), bool)
+    centreline[31, :] = True                        # the detector's row, 0.6 px off
+    prof = cross_profile(img, centreline)
+    col = prof[:, 40].astype(np.float64)
+    assert col[:25].sum() == 0 and col[37:].sum() == 0          # only within the band
+    rows = np.arange(h)
+    peak = rows[np.argmax(col)]
+    win = slice(peak - 2, peak + 3)
+    est = (col[win] * rows[win]).sum() / col[win].sum()
+    assert abs(est - centre) < 0.2
+    assert cross_profile(img, np.zeros((h, w), bool)).max() == 0
