@@ -14,8 +14,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[perception,audit,mavlink,dev]'
 	touch $(STAMP)
 
+# The closed loop: the simulated UAV flies the survey profile along the
+# farmland corridor for 10 key frames (about 2 minutes on 2 CPU cores).
+DEMO_DB := demo-findings.db
 demo: $(STAMP)
-	$(BIN)/clearance demo
+	rm -f $(DEMO_DB) $(DEMO_DB)-wal $(DEMO_DB)-shm
+	$(BIN)/clearance onboard run --source sim --scene farmland --profile survey --keyframes 10 --db $(DEMO_DB)
+	$(BIN)/clearance audit summary $(DEMO_DB)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -93,7 +93,12 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
             breaks = on & np.isfinite(thr) & (true_clear[nearest] < thr)
             ev.false_safe = int(np.count_nonzero(breaks & (status == SAFE)))
 
-    # Obstacles: those below their rule are the violations to find.
+    # Obstacles: those below their rule are the violations to find. A track
+    # finds one when the obstacle's minimum-clearance point lies within
+    # found_within_m of the stretch the track covers (chainage_lo..hi of its
+    # span, at its lateral offset): over an extended obstacle (a roof) the
+    # smallest measured clearance may fall metres from the true minimum.
+    corridor = _corridor_of(flight_dir)
     obst_xy, obst_ids = [], []
     for r in obst:
         thr = _threshold(ruleset, r[1]) if ruleset is not None else np.nan
@@ -104,8 +109,8 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
     tracks = store.tracks(judgement_set)
     matched = set()
     for t in tracks:
-        p = np.asarray(t["point_world"], dtype=np.float64)[:2]
-        hits = [oid for oid, xy in zip(obst_ids, obst_xy) if np.hypot(*(p - xy)) <= found_within_m]
+        hits = [oid for oid, xy in zip(obst_ids, obst_xy)
+                if _track_reaches(t, xy, corridor, found_within_m)]
         if hits:
             matched.update(hits)
             (ev.found_confirmed if t["status"] == "confirmed" else ev.found_suspected).extend(hits)
@@ -118,6 +123,30 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
         d_obs = np.min(np.linalg.norm(pts[:, None, :2] - np.array(obst_xy)[None], axis=2), axis=1)
         ev.safe_near_violation = int(np.count_nonzero((d_obs <= found_within_m) & (status == SAFE)))
     return ev
+
+
+def _corridor_of(flight_dir: Path):
+    from .corridor import load_corridor
+
+    path = flight_dir / "corridor.yaml"
+    return load_corridor(path) if path.is_file() else None
+
+
+def _track_reaches(track: dict, obstacle_xy: np.ndarray, corridor, within_m: float) -> bool:
+    """Does the obstacle point lie within ``within_m`` of the track's stretch?"""
+    p = np.asarray(track["point_world"], dtype=np.float64)
+    if np.hypot(*(p[:2] - obstacle_xy)) <= within_m:
+        return True
+    if corridor is None or track.get("chainage_lo_m") is None:
+        return False
+    pts = np.array([[obstacle_xy[0], obstacle_xy[1], 0.0], p])
+    where = corridor.locate(pts)
+    if where.span_id[0] != track["span_id"] or where.span_id[1] != track["span_id"]:
+        return False
+    s = float(where.chainage_m[0])
+    along = max(float(track["chainage_lo_m"]) - s, s - float(track["chainage_hi_m"]), 0.0)
+    across = abs(float(where.lateral_m[0]) - float(where.lateral_m[1]))
+    return bool(np.hypot(along, across) <= within_m)
 
 
 def _threshold(ruleset, ground_class: str) -> float:

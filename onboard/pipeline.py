@@ -69,6 +69,8 @@ class PipelineConfig:
     ground_cell_m: float = 0.25
     ground_cell_min_points: int = 3
     line_mask_margin_px: int = 6
+    line_plan_gate_m: float = 3.0
+    line_vertical_gate_m: float = 15.0
     ground_options: dict = field(default_factory=lambda: {"min_depth_m": 10.0})
     column: ColumnParams = field(default_factory=ColumnParams)
 
@@ -168,8 +170,11 @@ class Pipeline:
             keep = _big_lines(line_id, cfg.min_line_points)
             t["line_3d"] += time.perf_counter() - t0
             if keep.any():
-                cond_world.append(self.rect_to_world(k, self._pose(fs, k), pts[keep]))
-                lines_seen += len(np.unique(line_id[keep]))
+                world = self.rect_to_world(k, self._pose(fs, k), pts[keep])
+                ok = self.plausible_lines(world, line_id[keep])
+                if ok.any():
+                    cond_world.append(world[ok])
+                    lines_seen += len(np.unique(line_id[keep][ok]))
         cond = np.vstack(cond_world) if cond_world else np.empty((0, 3))
 
         k = cfg.ground_pair
@@ -253,6 +258,39 @@ class Pipeline:
             np.add.at(diff, (rows, hi + 1), -1)
             roi |= np.cumsum(diff, axis=1)[:, :w] > 0
         return roi
+
+    def plausible_lines(self, points_world: np.ndarray, line_id: np.ndarray) -> np.ndarray:
+        """(N,) bool: points of the lines that lie where the corridor has conductors.
+
+        A line whose median plan distance to every design conductor exceeds
+        ``line_plan_gate_m`` (or that sits more than ``line_vertical_gate_m``
+        off it vertically) is a wrong pairing (a curve found in one view only
+        matched to another one), not a conductor: towers fix a conductor's
+        plan position to wind swing, while its sag may differ from the design
+        by metres. Without design conductors every line is kept."""
+        keep = np.ones(len(points_world), dtype=bool)
+        if len(points_world) == 0 or not self.corridor.conductors:
+            return keep
+        where = self.corridor.locate(points_world)
+        plan = np.full(len(points_world), np.inf)
+        vert = np.full(len(points_world), np.inf)
+        for c in self.corridor.conductors:
+            sel = where.span_id == c.span_id
+            if not sel.any():
+                continue
+            design = c.points_world(where.chainage_m[sel])
+            dp = np.hypot(*(design[:, :2] - points_world[sel, :2]).T)
+            idx = np.flatnonzero(sel)
+            better = np.isfinite(dp) & (dp < plan[idx])
+            plan[idx[better]] = dp[better]
+            vert[idx[better]] = np.abs(design[better, 2] - points_world[idx[better], 2])
+        cfg = self.config
+        for lid in np.unique(line_id):
+            sel = line_id == lid
+            if not (np.median(plan[sel]) <= cfg.line_plan_gate_m
+                    and np.median(vert[sel]) <= cfg.line_vertical_gate_m):
+                keep[sel] = False
+        return keep
 
     def assign_conductors(self, points_world: np.ndarray) -> np.ndarray:
         """(N,) object: the nearest design conductor's id within conductor_match_m, else None."""

@@ -1,22 +1,57 @@
-"""Run a recorded flight through perception and the engine into a findings store.
+"""The onboard runner: a frame set source through perception and the engine into a findings store.
 
-``run_flight`` is what ``clearance onboard run --source FLIGHT`` does: open the
-flight, take the corridor (its corridor.yaml, else a given file) and the rule
-table (corridor, else flags, else a clear error), resolve the backends once,
-then per frame set: perceive, judge, track, commit (one transaction). A
-degraded frame set is stored with its reason and the run goes on.
+``run_flight`` is what ``clearance onboard run --source FLIGHT`` does (a
+recorded flight), ``run_sim`` what ``--source sim`` does (the closed loop);
+both go through ``run_source``:
+
+* **Reader and queue.** A reader thread pulls frame sets from the source
+  into a bounded queue (``queue_size``); the main thread processes them.
+  With a paced or live source (``drop_stale``) a full queue drops its
+  *oldest* frame set when a new one arrives: the cameras do not wait for a
+  slow computer, and what is judged is as fresh as it can be. The drops are
+  counted (``RunSummary.dropped``). An unpaced replay blocks the reader
+  instead, so every frame set is processed.
+* **Per frame set**: perceive, judge, track, commit (one transaction per
+  frame set, see clearance_engine.store). A degraded frame set is stored
+  with its reason and the run goes on. Stage timings (the published Table 6
+  stages) are kept per frame set and summarised (median, 95th percentile).
+* **Guidance (closed loop).** With a guidance backend, after each frame set
+  it computes the next target from the perceived conductor points (the
+  UAV position from the frame set's pose), the flight link gets the command
+  and a closed-loop source steps to it. A frame set without lines (or a
+  degraded one) is fed to the guidance as "no points", so its envelope
+  coasts, then holds position; before any good frame set the UAV holds.
+* **Stopping.** SIGINT (Ctrl-C) or SIGTERM sets a stop flag: the frame set in
+  progress is finished and committed, the source is closed, the store is
+  closed cleanly (WAL checkpointed) and the summary says ``interrupted``.
+  A second Ctrl-C aborts at once (the open transaction rolls back).
+* **Resume.** A run is keyed by its source (``flight:<path>``,
+  ``sim:<scene>...``); restarted on the same store it skips the frame sets
+  already committed (by frame_ts) and restores the violation tracks, so a
+  crash (even SIGKILL) loses at most the frame set in progress and
+  duplicates nothing.
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import hashlib
+import math
+import signal
+import sys
+import tempfile
+import threading
 import time
+from array import array
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from clearance_engine import __version__
+from clearance_engine import backends as bk
+from clearance_engine import geometry as geom
 from clearance_engine.corridor import load_corridor
 from clearance_engine.engine import Engine
 from clearance_engine.errors import ClearanceError, RecordingError
@@ -29,27 +64,62 @@ from clearance_engine.tracker import SpanTracker
 
 from .flight import open_flight
 from .pipeline import STAGES, Pipeline, PipelineConfig
-from .sources import RecordedFlightSource
+from .sources import RecordedFlightSource, SimSource
+
+# Frame sets waiting between the reader and processing: about a second of
+# cameras at 5 Hz; with drop_stale, older ones are dropped first.
+DEFAULT_QUEUE_SIZE = 4
+SIM_PROFILES = ("survey", "published")
 
 
 @dataclass
 class RunSummary:
-    """What a run did. Latencies in seconds per stage: median and 95th percentile."""
+    """What a run did. Latencies in seconds: median and 95th percentile.
 
-    flight: str
+    frame_sets_read: frame sets the source delivered (this run);
+    judged / degraded (by reason) / dropped (stale, never processed) /
+    skipped_already_stored (committed by an earlier, interrupted run) /
+    unprocessed (still queued when the run was stopped) add up to it.
+    stage_latency_s: per perception stage; total_latency_s: processing of a
+    frame set (perceive + judge + commit); latency_s: from the source
+    delivering the frame set to its commit (queue wait included).
+    Guided runs: standoff_m / heading_error_deg statistics over the key
+    frames (median, p95 of the absolute heading error, min/max of the
+    standoff), their targets, and ``keyframes`` (one dict per key frame).
+    """
+
+    source: str
     db_path: str
     rules_id: str
+    flight: str = ""
     frame_sets_read: int = 0
     judged: int = 0
     degraded: dict[str, int] = field(default_factory=dict)
+    dropped: int = 0
+    skipped_already_stored: int = 0
+    unprocessed: int = 0
     measurements: int = 0
     status_counts: dict[str, int] = field(default_factory=lambda: {s: 0 for s in STATUSES})
     stage_latency_s: dict[str, dict[str, float]] = field(default_factory=dict)
     total_latency_s: dict[str, float] = field(default_factory=dict)
-    skipped_already_stored: int = 0   # frame sets committed by an earlier (interrupted) run
+    latency_s: dict[str, float] = field(default_factory=dict)
     violations_suspected: int = 0
     violations_confirmed: int = 0
     lines_seen_median: float = 0.0
+    wall_s: float = 0.0
+    interrupted: bool = False
+    stop_reason: str = ""
+    guided: bool = False
+    guidance: dict = field(default_factory=dict)
+    commands_sent: int = 0
+    guidance_status: dict[str, int] = field(default_factory=dict)
+    standoff_target_m: float = math.nan
+    standoff_m: dict[str, float] = field(default_factory=dict)
+    heading_error_deg: dict[str, float] = field(default_factory=dict)
+    keyframes: list[dict] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return _jsonable(dataclasses.asdict(self))
 
 
 def _sha256(path: Path) -> str:
@@ -67,9 +137,429 @@ def resolve_rules(corridor, standard=None, voltage_kv=None, rule_profile=None):
     return load_ruleset(std, float(volt), prof)
 
 
+# --------------------------------------------------------------------------
+# bounded queue, stop flag
+# --------------------------------------------------------------------------
+
+_END = object()
+
+
+class FrameQueue:
+    """Bounded FIFO between the reader thread and processing.
+
+    ``put(item)``: with ``drop_oldest`` a full queue drops its oldest item
+    (counted in ``dropped``), else it waits for room (or close). ``get``
+    returns an item, ``_END`` after ``finish()``, or None on timeout.
+    """
+
+    def __init__(self, maxsize: int, drop_oldest: bool):
+        if maxsize < 1:
+            raise ValueError(f"queue size must be >= 1, got {maxsize}")
+        self.maxsize = int(maxsize)
+        self.drop_oldest = bool(drop_oldest)
+        self.dropped = 0
+        self.max_seen = 0
+        self._items: collections.deque = collections.deque()
+        self._cond = threading.Condition()
+        self._closed = self._finished = False
+
+    def put(self, item) -> bool:
+        """False when the queue was closed (the reader should stop)."""
+        with self._cond:
+            while len(self._items) >= self.maxsize and not self._closed:
+                if self.drop_oldest:
+                    self._items.popleft()
+                    self.dropped += 1
+                    break
+                self._cond.wait(0.1)
+            if self._closed:
+                return False
+            self._items.append(item)
+            self.max_seen = max(self.max_seen, len(self._items))
+            self._cond.notify_all()
+            return True
+
+    def finish(self) -> None:
+        """The producer is done: ``get`` returns ``_END`` once the queue is empty."""
+        with self._cond:
+            self._finished = True
+            self._cond.notify_all()
+
+    def close(self) -> int:
+        """Stop both sides; returns how many items were still queued."""
+        with self._cond:
+            self._closed = True
+            left = len(self._items)
+            self._items.clear()
+            self._cond.notify_all()
+            return left
+
+    def get(self, timeout: float):
+        with self._cond:
+            if not self._items and not self._finished:
+                self._cond.wait(timeout)
+            if self._items:
+                item = self._items.popleft()
+                self._cond.notify_all()
+                return item
+            return _END if self._finished else None
+
+
+@contextmanager
+def stop_on_signals(stop: threading.Event, notify=None):
+    """SIGINT / SIGTERM set ``stop`` (the current frame set finishes); a second
+    SIGINT raises KeyboardInterrupt. Only in the main thread (elsewhere
+    signals cannot be handled and nothing is installed)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        if stop.is_set() and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        stop.set()
+        if notify is not None:
+            notify(signal.Signals(signum).name)
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+# --------------------------------------------------------------------------
+# live status line
+# --------------------------------------------------------------------------
+
+class StatusLine:
+    """One status line on ``stream`` (stderr): rewritten in place on a
+    terminal, else printed at most every ``interval_s``."""
+
+    def __init__(self, stream=None, interval_s: float = 1.0):
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.interval_s = 0.0 if self.tty else float(interval_s)
+        self._last = -math.inf
+        self._times: collections.deque = collections.deque(maxlen=10)
+        self._width = 0
+        self._shown = None
+
+    def __call__(self, summary: RunSummary, latency_s: float, lines_seen: int, final: bool = False):
+        now = time.monotonic()
+        if not final:
+            self._times.append(now)
+        if not final and now - self._last < self.interval_s:
+            return
+        shown = (summary.frame_sets_read, summary.judged, summary.dropped)
+        if final and not self.tty and shown == self._shown:
+            return                      # the last line already says it
+        self._shown = shown
+        self._last = now
+        t = self._times
+        fps = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
+        deg = sum(summary.degraded.values())
+        text = (f"frame sets {summary.frame_sets_read} read, {summary.judged} judged, {deg} degraded, "
+                f"{summary.dropped} dropped | {fps:.1f} fps | latency {latency_s:.2f} s | "
+                f"lines {lines_seen} | violations {summary.violations_suspected} suspected, "
+                f"{summary.violations_confirmed} confirmed")
+        if self.tty:
+            pad = max(0, self._width - len(text))
+            self.stream.write("\r" + text + " " * pad + ("\n" if final else ""))
+            self._width = len(text)
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+
+# --------------------------------------------------------------------------
+# the loop
+# --------------------------------------------------------------------------
+
+@dataclass
+class Guided:
+    """Guidance of a closed-loop run: the backend, the flight link, the way
+    along the line (+1: from -> to of the span, -1: back) and the profile's
+    standoff target (m), for the summary."""
+
+    guidance: object
+    link: object
+    direction: float = 1.0
+    standoff_target_m: float = math.nan
+    description: dict = field(default_factory=dict)
+
+
+def run_source(source, *, corridor, corridor_path: Path, ruleset, db_path, run_key: str | None,
+               pipeline=None, config: PipelineConfig = PipelineConfig(), confirm_frames: int = 2,
+               drop_stale: bool = False, queue_size: int = DEFAULT_QUEUE_SIZE, guided: Guided | None = None,
+               status=None, progress=None, stop: threading.Event | None = None, extra_manifest=None,
+               rig_path: Path | None = None, label: str = "") -> RunSummary:
+    """Run ``source`` into the store ``db_path`` (see the module docstring).
+
+    pipeline: anything with ``perceive(frame_set) -> Perceived`` (default:
+    :class:`~.pipeline.Pipeline` over the source's rig and ``config``).
+    status: ``status(summary, latency_s, lines_seen, final=False)`` after
+    each frame set (e.g. :class:`StatusLine`). progress: ``progress(ts,
+    result, perceived)`` after each judged frame set. stop: an Event that
+    stops the run after the current frame set (SIGINT / SIGTERM set it too).
+    """
+    t_run = time.perf_counter()
+    pm = get_plugin_manager()
+    if pipeline is None:
+        if source.rig is None:
+            raise RecordingError("the source has no rig calibration (give one in its config)")
+        pipeline = Pipeline(source.rig, corridor, config, registry=build_registry(pm))
+    plugins = tuple((p["name"], str(p.get("version") or "")) for p in list_plugins(pm))
+    extra = {"source": label, "judge_params": dataclasses.asdict(JudgeParams()),
+             "pipeline": _jsonable(dataclasses.asdict(config)), **(extra_manifest or {})}
+    if guided is not None:
+        extra["guidance"] = _jsonable(guided.description)
+    manifest = RunManifest.for_ruleset(
+        ruleset, plugins=plugins, corridor_line_id=corridor.line_id, corridor_path=str(corridor_path),
+        corridor_sha256=_sha256(Path(corridor_path)), local_crs=corridor.crs_local,
+        software_version=__version__, rig_path=str(rig_path or ""),
+        rig_sha256=_sha256(Path(rig_path)) if rig_path else "", extra=extra)
+    summary = RunSummary(source=label, db_path=str(db_path), rules_id=ruleset.id, guided=guided is not None)
+    if guided is not None:
+        summary.guidance = _jsonable(guided.description)
+        summary.standoff_target_m = guided.standoff_target_m
+    stop = stop if stop is not None else threading.Event()
+    # compact per-frame-set series (8 bytes a value): hours of flight stay a few MB
+    stage_times = {s: array("d") for s in STAGES}
+    totals, latencies, lines = array("d"), array("d"), array("l")
+
+    def notify(name):
+        print(f"{name}: stopping after the current frame set (Ctrl-C again to abort)", file=sys.stderr)
+        summary.stop_reason = name
+
+    with stop_on_signals(stop, notify), FindingsStore(db_path) as store:
+        run_id = store.open_run(manifest, run_key=run_key)
+        tracker = SpanTracker(confirm_frames=confirm_frames)
+        # Resume: frames an interrupted run committed stay as they are.
+        tracker.restore(store.load_tracks(run_id))
+        done = {int(f["frame_ts"]) for f in store.frames(run_id)}
+        engine = Engine(corridor, ruleset, store=store, run_id=run_id, hook=pm.hook, tracker=tracker)
+        pm.hook.clearance_on_run_start(manifest=manifest.to_dict())
+        q = FrameQueue(queue_size, drop_oldest=drop_stale)
+        reader_error: list[BaseException] = []
+
+        def reader():
+            try:
+                for fs in source:
+                    if not q.put((fs, time.perf_counter())):
+                        return                 # stopped: this one is not counted as read
+                    summary.frame_sets_read += 1
+            except BaseException as exc:       # re-raised in the main thread
+                reader_error.append(exc)
+            finally:
+                q.finish()
+
+        thread = threading.Thread(target=reader, name="frame-reader", daemon=True)
+        error = None
+        try:
+            thread.start()
+            while True:
+                if stop.is_set():
+                    summary.interrupted = True
+                    break
+                item = q.get(timeout=0.1)
+                if item is None:
+                    continue
+                if item is _END:
+                    break
+                fs, t_read = item
+                ts = int(fs.frame_ts_ns)
+                if ts in done:
+                    summary.skipped_already_stored += 1
+                    if guided is not None and hasattr(source, "command"):
+                        source.command()      # not re-flown: hold and go on
+                    continue
+                n_lines = _process(fs, t_read, pipeline, engine, summary, stage_times, totals, lines,
+                                   guided, source, corridor, progress)
+                latencies.append(time.perf_counter() - t_read)
+                done.add(ts)
+                summary.dropped = q.dropped
+                if status is not None:
+                    status(summary, latencies[-1], n_lines)
+        except BaseException as exc:
+            error = exc
+            raise
+        finally:
+            # stop the reader before releasing the source (a live device must
+            # not be released under a grab in progress)
+            summary.unprocessed = q.close()
+            if hasattr(source, "request_stop"):
+                source.request_stop()
+            thread.join(timeout=10.0)
+            source.close()
+            summary.dropped = q.dropped
+            if guided is not None:
+                guided.link.close()
+            tracks = engine.tracker.tracks
+            summary.violations_confirmed = sum(t.status == "confirmed" for t in tracks)
+            summary.violations_suspected = sum(t.status != "confirmed" for t in tracks)
+            summary.stage_latency_s = {s: _stats(v) for s, v in stage_times.items()}
+            summary.total_latency_s = _stats(totals)
+            summary.latency_s = _stats(latencies)
+            summary.lines_seen_median = float(np.median(lines)) if lines else 0.0
+            summary.wall_s = time.perf_counter() - t_run
+            if guided is not None:
+                _guidance_stats(summary)
+            if error is not None and not summary.stop_reason:
+                summary.stop_reason = f"{type(error).__name__}: {error}"
+            pm.hook.clearance_on_run_end(summary=summary.to_dict()
+                                         | {"error": None if error is None else str(error)})
+        if reader_error:
+            raise reader_error[0]
+        if summary.interrupted and not summary.stop_reason:
+            summary.stop_reason = "stopped"
+    if status is not None:
+        status(summary, latencies[-1] if latencies else 0.0, int(lines[-1]) if lines else 0, final=True)
+    return summary
+
+
+def _process(fs, t_read, pipeline, engine, summary, stage_times, totals, lines, guided, source,
+             corridor, progress) -> int:
+    """One frame set: perceive, judge, commit, then guidance. Returns lines seen."""
+    t_start = time.perf_counter()
+    reason = fs.degraded
+    perceived = None
+    if reason is None:
+        try:
+            perceived = pipeline.perceive(fs)
+        except ClearanceError as exc:
+            reason = f"perception: {exc}"
+    if perceived is None:
+        key = reason.split(":")[0].split(" (")[0]
+        summary.degraded[key] = summary.degraded.get(key, 0) + 1
+        engine.record_degraded(fs.frame_ts_ns, reason)
+        n_lines = 0
+    else:
+        t0 = time.perf_counter()
+        result = engine.process(
+            perceived.frame_ts, perceived.conductor_points_world,
+            perceived.ground_points_world, perceived.ground_labels,
+            observed_depth_m=perceived.observed_depth_m,
+            conductor_id=perceived.conductor_id,
+            column_reaches_surface=perceived.column_reaches_surface)
+        perceived.timings_s["judge"] = time.perf_counter() - t0
+        for s in STAGES:
+            stage_times[s].append(perceived.timings_s.get(s, 0.0))
+        totals.append(time.perf_counter() - t_start)
+        n_lines = int(perceived.lines_seen)
+        lines.append(n_lines)
+        summary.judged += 1
+        summary.measurements += len(result.judgement)
+        for s, n in result.judgement.counts().items():
+            summary.status_counts[s] += n
+        tracks = engine.tracker.tracks
+        summary.violations_confirmed = sum(t.status == "confirmed" for t in tracks)
+        summary.violations_suspected = len(tracks) - summary.violations_confirmed
+        if progress is not None:
+            progress(fs.frame_ts_ns, result, perceived)
+    if guided is not None:
+        _guide(fs, perceived, guided, source, corridor, summary, n_lines, reason)
+    return n_lines
+
+
+# --------------------------------------------------------------------------
+# guidance
+# --------------------------------------------------------------------------
+
+def _guide(fs, perceived, guided: Guided, source, corridor, summary, n_lines, reason) -> None:
+    """Next target from the perceived conductors -> flight link -> closed-loop source."""
+    pose = fs.upper_pose or fs.lower_pose
+    record = {"frame_ts": int(fs.frame_ts_ns), "lines_seen": n_lines, "degraded": reason}
+    truth = _truth_of(source, fs.frame_ts_ns)
+    if truth is not None:
+        record.update(standoff_m=truth.standoff_m, heading_error_deg=truth.heading_error_deg,
+                      chainage_m=truth.chainage_m)
+    target = None
+    if pose is not None:
+        uav = corridor.to_world(pose.lon_deg, pose.lat_deg, pose.alt_m)[0]
+        pts = perceived.conductor_points_world if perceived is not None else np.empty((0, 3))
+        hint = _travel_direction(corridor, uav, guided.direction)
+        try:
+            target = guided.guidance.next_target(pts, uav, hint)
+        except ClearanceError as exc:          # a backend refusing its input: hold
+            record["guidance_error"] = str(exc)
+            target = None
+    status = "none" if target is None else str(target.extra.get("status", "ok"))
+    summary.guidance_status[status] = summary.guidance_status.get(status, 0) + 1
+    record["guidance"] = status
+    if target is None or pose is None:
+        if hasattr(source, "command"):
+            source.command()                   # hold where the UAV is
+    else:
+        guided.link.send(target)
+        summary.commands_sent += 1
+        lon, lat, h = corridor.to_wgs84(target.position_world[None])[0]
+        yaw = _true_yaw(corridor, target.position_world, target.heading_world)
+        record.update(target_standoff_m=_num(target.standoff_m), step_m=_num(target.step_m),
+                      target_min_distance_m=_num(target.extra.get("min_point_distance_3d_m", math.nan)))
+        if hasattr(source, "command"):
+            source.command(float(lat), float(lon), float(h), yaw)
+    summary.keyframes.append(_jsonable(record))
+
+
+def _truth_of(source, frame_ts_ns):
+    for t in reversed(getattr(source, "truth", ())):
+        if t.frame_ts_ns == frame_ts_ns:
+            return t
+    return None
+
+
+def _travel_direction(corridor, uav_world, direction: float) -> np.ndarray | None:
+    """(3,) the span's from -> to direction (times ``direction``) beside the UAV."""
+    where = corridor.locate(np.asarray(uav_world, dtype=np.float64)[None])
+    sid = where.span_id[0]
+    if sid is None:
+        return None
+    d = corridor.span(sid).direction * float(direction)
+    return np.array([d[0], d[1], 0.0])
+
+
+def _true_yaw(corridor, position_world, heading_world) -> float:
+    """Yaw clockwise from true north of a world-frame heading at a world point
+    (the local CRS's grid north differs from true north by the meridian
+    convergence, a degree or two in UTM)."""
+    p = np.asarray(position_world, dtype=np.float64)
+    h = np.asarray(heading_world, dtype=np.float64)
+    geo = corridor.to_wgs84(np.vstack([p, p + 10.0 * np.array([h[0], h[1], 0.0])]))
+    ned = geom.geodetic_to_ned_points(geo[0, 1], geo[0, 0], geo[0, 2], geo[1:, 1], geo[1:, 0], geo[1:, 2])[0]
+    return math.atan2(float(ned[1]), float(ned[0]))
+
+
+def _guidance_stats(summary: RunSummary) -> None:
+    st = np.array([k["standoff_m"] for k in summary.keyframes if "standoff_m" in k], dtype=np.float64)
+    he = np.array([k["heading_error_deg"] for k in summary.keyframes if "heading_error_deg" in k],
+                  dtype=np.float64)
+    if len(st):
+        summary.standoff_m = {"median": float(np.median(st)), "p95": float(np.percentile(st, 95)),
+                              "min": float(st.min()), "max": float(st.max()), "last": float(st[-1])}
+        if math.isfinite(summary.standoff_target_m):
+            err = np.abs(st - summary.standoff_target_m)
+            summary.standoff_m.update(abs_error_median=float(np.median(err)),
+                                      abs_error_max=float(err.max()))
+    if len(he):
+        a = np.abs(he)
+        summary.heading_error_deg = {"median": float(np.median(he)), "abs_median": float(np.median(a)),
+                                     "abs_p95": float(np.percentile(a, 95)), "abs_max": float(a.max())}
+
+
+# --------------------------------------------------------------------------
+# entry points
+# --------------------------------------------------------------------------
+
 def run_flight(flight_path, db_path, *, corridor_path=None, standard=None, voltage_kv=None,
-               rule_profile=None, config: PipelineConfig = PipelineConfig(),
-               confirm_frames: int = 2, progress=None) -> RunSummary:
+               rule_profile=None, config: PipelineConfig = PipelineConfig(), confirm_frames: int = 2,
+               paced: bool = False, speed: float = 1.0, loops: int = 1,
+               queue_size: int = DEFAULT_QUEUE_SIZE, progress=None, status=None,
+               stop: threading.Event | None = None, pipeline=None) -> RunSummary:
+    """A recorded flight (paced: at its recorded rate; then stale frame sets
+    are dropped when processing falls behind). loops: replay it this many
+    times, re-stamped (long runs from a short flight)."""
     flight_path = Path(flight_path)
     flight = open_flight(flight_path)
     cpath = Path(corridor_path) if corridor_path else flight_path / "corridor.yaml"
@@ -77,84 +567,150 @@ def run_flight(flight_path, db_path, *, corridor_path=None, standard=None, volta
         raise RecordingError(f"{cpath}: no corridor model (give --corridor FILE)")
     corridor = load_corridor(cpath)
     ruleset = resolve_rules(corridor, standard, voltage_kv, rule_profile)
-    pm = get_plugin_manager()
-    pipeline = Pipeline(flight.rig, corridor, config, registry=build_registry(pm))
-    plugins = tuple((p["name"], str(p.get("version") or "")) for p in list_plugins(pm))
-    manifest = RunManifest.for_ruleset(
-        ruleset, plugins=plugins, corridor_line_id=corridor.line_id, corridor_path=str(cpath),
-        corridor_sha256=_sha256(cpath), local_crs=corridor.crs_local, software_version=__version__,
-        rig_path=str(flight_path / "rig.yaml"), rig_sha256=_sha256(flight_path / "rig.yaml"),
-        extra={"flight": str(flight_path), "judge_params": dataclasses.asdict(JudgeParams()),
-               "pipeline": _jsonable(dataclasses.asdict(config))},
-    )
-    summary = RunSummary(flight=str(flight_path), db_path=str(db_path), rules_id=ruleset.id)
-    stage_times = {s: [] for s in STAGES}
-    totals, lines = [], []
-    with FindingsStore(db_path) as store:
-        run_id = store.open_run(manifest, run_key=f"flight:{flight_path.resolve()}")
-        tracker = SpanTracker(confirm_frames=confirm_frames)
-        # Resume: frames an interrupted run committed stay as they are.
-        tracker.restore(store.load_tracks(run_id))
-        done = {int(f["frame_ts"]) for f in store.frames(run_id)}
-        engine = Engine(corridor, ruleset, store=store, run_id=run_id, hook=pm.hook, tracker=tracker)
-        pm.hook.clearance_on_run_start(manifest=manifest.to_dict())
-        with RecordedFlightSource(flight) as source:
-            for fs in source:
-                summary.frame_sets_read += 1
-                if int(fs.frame_ts_ns) in done:
-                    summary.skipped_already_stored += 1
-                    continue
-                t_start = time.perf_counter()
-                reason = fs.degraded
-                perceived = None
-                if reason is None:
-                    try:
-                        perceived = pipeline.perceive(fs)
-                    except ClearanceError as exc:
-                        reason = f"perception: {exc}"
-                if perceived is None:
-                    key = reason.split(":")[0]
-                    summary.degraded[key] = summary.degraded.get(key, 0) + 1
-                    engine.record_degraded(fs.frame_ts_ns, reason)
-                    continue
-                t0 = time.perf_counter()
-                result = engine.process(
-                    perceived.frame_ts, perceived.conductor_points_world,
-                    perceived.ground_points_world, perceived.ground_labels,
-                    observed_depth_m=perceived.observed_depth_m,
-                    conductor_id=perceived.conductor_id,
-                    column_reaches_surface=perceived.column_reaches_surface)
-                perceived.timings_s["judge"] = time.perf_counter() - t0
-                for s in STAGES:
-                    stage_times[s].append(perceived.timings_s.get(s, 0.0))
-                totals.append(time.perf_counter() - t_start)
-                lines.append(perceived.lines_seen)
-                summary.judged += 1
-                summary.measurements += len(result.judgement)
-                for s, n in result.judgement.counts().items():
-                    summary.status_counts[s] += n
-                if progress is not None:
-                    progress(fs.frame_ts_ns, result, perceived)
-        tracks = engine.tracker.tracks
-        summary.violations_confirmed = sum(t.status == "confirmed" for t in tracks)
-        summary.violations_suspected = sum(t.status != "confirmed" for t in tracks)
-        pm.hook.clearance_on_run_end(summary=dataclasses.asdict(summary))
-    summary.stage_latency_s = {s: _stats(v) for s, v in stage_times.items()}
-    summary.total_latency_s = _stats(totals)
-    summary.lines_seen_median = float(np.median(lines)) if lines else 0.0
+    source = RecordedFlightSource(flight, paced=paced, speed=speed, loops=loops)
+    key = f"flight:{flight_path.resolve()}" + (f":loops{loops}" if loops > 1 else "")
+    summary = run_source(source, corridor=corridor, corridor_path=cpath, ruleset=ruleset, db_path=db_path,
+                         run_key=key, pipeline=pipeline, config=config, confirm_frames=confirm_frames,
+                         drop_stale=paced, queue_size=queue_size, status=status, progress=progress,
+                         stop=stop, rig_path=flight_path / "rig.yaml", label=str(flight_path),
+                         extra_manifest={"flight": str(flight_path), "paced": paced, "speed": speed,
+                                         "loops": loops})
+    summary.flight = str(flight_path)
     return summary
 
 
+def sim_guidance(profile: str, rig, corridor, ruleset, *, side: str, span_id: str | None = None,
+                 direction: float = 1.0, link_name: str | None = None, guidance_name: str | None = None, registry=None) -> Guided:
+    """Guidance and flight link of a closed-loop run flying ``profile``.
+
+    ``survey``: the profile ``clearance plan`` computes from the rig's
+    calibration and the corridor's section (standoff and height above the
+    lowest conductor on the UAV's side; GeometricGuidance.from_profile);
+    a rig that cannot fly it is a ClearanceError. ``published``: as
+    published, the minimum standoff (20 m) from the nearest conductor at
+    the conductors' mean height, wherever the lower pair then looks.
+    Moves bounded by the RECOMMENDED_* limits of the guidance plugin.
+    """
+    from clearance_engine import plan as planlib
+    from clearance_engine.plugins import geometric_guidance as gg
+
+    if profile not in SIM_PROFILES:
+        raise ClearanceError(f"unknown guidance profile '{profile}' (profiles: {', '.join(SIM_PROFILES)})")
+    reg = registry or build_registry()
+    bounds = {"max_step_m": gg.RECOMMENDED_MAX_STEP_M, "max_climb_m": gg.RECOMMENDED_MAX_CLIMB_M}
+    desc = {"profile": profile, **bounds}
+    if profile == "survey":
+        section = planlib.section_from_corridor(corridor, span_id, side=side)
+        pl = _plan(rig, ruleset, section)
+        if not pl.feasible:
+            raise ClearanceError(f"--profile survey: this rig cannot fly the survey profile: {pl.reason}")
+        opts = {"standoff_m": float(pl.point.standoff_m), "vertical_offset_m": float(pl.point.height_m),
+                "height_reference": "lowest", "min_distance_m": float(pl.min_distance_m), **bounds}
+        desc.update(plan=pl.reason, standoff_m=pl.point.standoff_m, height_m=pl.point.height_m)
+        target = float(pl.point.standoff_m)
+    else:
+        opts = {"standoff_m": gg.DEFAULT_STANDOFF_M, **bounds}
+        desc.update(standoff_m=gg.DEFAULT_STANDOFF_M, height_m=0.0)
+        target = gg.DEFAULT_STANDOFF_M
+    entry = reg.get_entry(bk.GUIDANCE, guidance_name)
+    if entry.name == "geometric" or guidance_name == "geometric":
+        guidance = reg.create(bk.GUIDANCE, entry.name, **opts)
+    else:                                 # a third-party backend takes its own defaults
+        guidance = reg.create(bk.GUIDANCE, entry.name)
+    # the log link keeps a bounded history (memory stays flat on long runs)
+    link_entry = reg.get_entry(bk.FLIGHT_LINK, link_name)
+    link = (reg.create(bk.FLIGHT_LINK, link_entry.name, max_commands=1000) if link_entry.name == "log"
+            else reg.create(bk.FLIGHT_LINK, link_entry.name))
+    desc.update(guidance=entry.name, flight_link=link_entry.name, options=opts, direction=direction)
+    return Guided(guidance, link, direction, target, desc)
+
+
+_PLANS: dict = {}
+# The +-2 m-tolerant survey point lies 46 m from the line, where a 26.8 mm
+# conductor is 2.5 px wide at the lower pair's 16 mm focal length and the
+# classical detector loses it (measured: no lines after the first move);
+# 0.5 m keeps the conductors at about 33 m, and a position error beyond it
+# costs coverage (unverified), never a false safe.
+SIM_PLAN_TOLERANCE_M = 0.5
+
+
+def _plan(rig, ruleset, section):
+    """plan_profile, remembered per (rig calibration, rule table, section) in
+    this process: a pure function of them, and a few seconds of search."""
+    from clearance_engine import plan as planlib
+
+    cams = tuple((c.name, c.model, tuple(c.intrinsics), tuple(c.distortion_coeffs), tuple(c.resolution),
+                  np.asarray(c.T_cam_imu).tobytes()) for c in rig.cameras)
+    key = (cams, ruleset.id, np.asarray(section).tobytes(), SIM_PLAN_TOLERANCE_M)
+    if key not in _PLANS:
+        if len(_PLANS) > 8:
+            _PLANS.clear()
+        _PLANS[key] = planlib.plan_profile(rig, ruleset, section=section,
+                                           params=planlib.PlanParams(tolerance_m=SIM_PLAN_TOLERANCE_M))
+    return _PLANS[key]
+
+
+def run_sim(db_path, *, scene: str = "farmland", seed: int = 0, profile: str = "survey",
+            keyframes: int = 10, scale: float = 1.0, dt_s: float = 5.0, direction: float = 1.0,
+            config: PipelineConfig = PipelineConfig(), confirm_frames: int = 2,
+            link_name: str | None = None, guidance_name: str | None = None, make_pipeline=None,
+            progress=None, status=None, stop: threading.Event | None = None) -> RunSummary:
+    """The closed loop: the simulator flies where the guidance commands.
+
+    make_pipeline: ``make_pipeline(source, corridor) -> pipeline`` instead of
+    the perception chain (tests: perception from the simulator's truth)."""
+    from clearance_engine.fixtures import sim as simlib
+    from clearance_engine.recording import write_rig
+
+    if profile not in SIM_PROFILES:
+        raise ClearanceError(f"unknown profile '{profile}' (profiles: {', '.join(SIM_PROFILES)})")
+    source = SimSource.from_scene(scene, seed=seed, profile=profile, scale=scale, keyframes=keyframes,
+                                  dt_s=dt_s)
+    world = source.sim.world
+    with tempfile.TemporaryDirectory(prefix="clearance-sim-") as tmp:
+        # the simulated corridor and rig, as a flight folder would carry them
+        cpath, rpath = Path(tmp) / "corridor.yaml", Path(tmp) / "rig.yaml"
+        cpath.write_text(simlib._corridor_yaml(world), encoding="utf-8")
+        write_rig(source.rig, rpath)
+        corridor = load_corridor(cpath)
+        ruleset = resolve_rules(corridor)
+        reg = build_registry()
+        guided = sim_guidance(profile, source.rig, corridor, ruleset,
+                              side="right" if world.flight_side > 0 else "left", span_id=world.flight_span,
+                              direction=direction,
+                              link_name=link_name, guidance_name=guidance_name, registry=reg)
+        key = None        # every closed-loop flight is a run of its own (it cannot be resumed)
+        pipeline = None if make_pipeline is None else make_pipeline(source, corridor)
+        label = f"sim {scene} seed {seed} profile {profile} scale {scale:g}"
+        return run_source(source, corridor=corridor, corridor_path=cpath, ruleset=ruleset, db_path=db_path,
+                          run_key=key, pipeline=pipeline, config=config, confirm_frames=confirm_frames,
+                          drop_stale=False, queue_size=1, guided=guided, status=status, progress=progress,
+                          stop=stop, rig_path=rpath, label=label,
+                          extra_manifest={"sim": {"scene": scene, "seed": seed, "profile": profile,
+                                                  "keyframes": keyframes, "scale": scale, "dt_s": dt_s,
+                                                  "corridor_sha256": _sha256(cpath)}})
+
+
 def _stats(values) -> dict[str, float]:
-    if not values:
+    if not len(values):
         return {"median": float("nan"), "p95": float("nan")}
     v = np.asarray(values, dtype=np.float64)
     return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95))}
 
 
+def _num(x):
+    return None if x is None or not math.isfinite(float(x)) else float(x)
+
+
 def _jsonable(value):
     if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
+        return {str(k): _jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        return None if not math.isfinite(float(value)) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
     return value

@@ -14,17 +14,18 @@ gate did.
   four devices or two side-by-side stereo devices, configured from YAML
   (:class:`CaptureConfig`). Device ids may be file paths or image-sequence
   patterns, which is how it is tested.
-* The closed-loop simulator source lives with the synthetic world in
-  ``clearance_engine.fixtures`` (it renders from the world). It is a
-  :class:`Source` like the others, plus one method, ``command(waypoint)``:
-  the simulated UAV moves towards the commanded waypoint (bounded speed,
-  small drift) and the next frame set it yields is rendered from the new
-  pose. Its frame sets come through :class:`~.sync.Synchronizer` as here,
-  so they carry the same timestamps, poses and degraded reasons.
+* :class:`SimSource`: the closed-loop simulator of the synthetic world
+  (``clearance_engine.fixtures.sim.ClosedLoopSim``, which renders). It is a
+  :class:`Source` like the others, plus one method, ``command(...)``: the
+  simulated UAV moves towards the commanded waypoint (bounded speed, small
+  drift) and the next frame set it yields is rendered from the new pose.
+  Its frame sets come through :class:`~.sync.Synchronizer` as here, so they
+  carry the same timestamps, poses and degraded reasons.
 """
 from __future__ import annotations
 
 import math
+import threading
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
@@ -62,6 +63,11 @@ class Source(ABC):
 
     def close(self) -> None:
         """Stop the stream and release what the source holds (idempotent)."""
+        self._closed = True
+
+    def request_stop(self) -> None:
+        """Ask the stream to end at its next frame set, releasing nothing yet
+        (safe from another thread while one iterates; then :meth:`close`)."""
         self._closed = True
 
     def __enter__(self):
@@ -432,6 +438,162 @@ class CaptureSource(Source):
         syncer = Synchronizer(self.poses, self.sync)
         self.stats = syncer.stats
         for fs in syncer.run(self._events()):
+            images = []
+            for frame in (fs.upper, fs.lower):
+                for side in ("left", "right"):
+                    ref = None if frame is None else getattr(frame, side)
+                    images.append(None if ref is None else ref.image)
+            yield fs.with_images(tuple(images))
+
+
+# --------------------------------------------------------------------------
+# closed-loop simulator
+# --------------------------------------------------------------------------
+
+class _HoverPoses:
+    """PoseLookup of the simulator: the true pose of the last step, valid while
+    the UAV hovers there (``hover_ns`` after the step's timestamp)."""
+
+    def __init__(self, hover_ns: int):
+        self.hover_ns = int(hover_ns)
+        self.pose: rec.Pose | None = None
+
+    def at(self, timestamp_ns: int, max_gap_ns: int = rec.MAX_POSE_GAP_NS) -> rec.Pose | None:
+        p = self.pose
+        if p is None or not 0 <= timestamp_ns - p.timestamp_ns <= self.hover_ns:
+            return None
+        return rec.Pose(int(timestamp_ns), p.lat_deg, p.lon_deg, p.alt_m, p.q_body_to_ned)
+
+
+@dataclass(frozen=True)
+class SimTruth:
+    """The simulator's true state at one key frame (its own world frame, ENU).
+
+    standoff_m: horizontal distance from the UAV to the nearest true conductor
+    of the span it is beside; heading_error_deg: body +x (horizontal) against
+    the horizontal perpendicular facing the line, signed, degrees (0: the
+    UAV faces the line squarely); chainage_m / offset_m: the UAV in line
+    coordinates (offset + right of the line)."""
+
+    frame_ts_ns: int
+    position_world: np.ndarray
+    standoff_m: float
+    heading_error_deg: float
+    chainage_m: float
+    offset_m: float
+
+
+class SimSource(Source):
+    """Frame sets of a :class:`~clearance_engine.fixtures.sim.ClosedLoopSim`.
+
+    sim: the simulator (anything with ``world``, ``rig``, ``pose_geodetic()``,
+    ``step(lat, lon, alt, yaw_rad, dt_s)``, ``position_world``,
+    ``R_world_body``). keyframes: frame sets to yield, one per step. dt_s:
+    flight time per step, s (the UAV flies at most ``sim.max_speed_m_s *
+    dt_s`` towards the command). command_timeout_s: how long the stream
+    waits for a command after a frame set before it holds position.
+
+    The first frame set is rendered where the UAV starts. After each one the
+    stream waits for :meth:`command` (the runner sends one per frame set,
+    a hold included) and steps towards it; without a command (``None`` or
+    the timeout) the UAV holds where it is. :attr:`truth` keeps the true
+    state per key frame (standoff and heading error against the true line).
+    """
+
+    def __init__(self, sim, keyframes: int, *, dt_s: float = 5.0, command_timeout_s: float = 60.0,
+                 sync: SyncConfig = SyncConfig(frame_period_ns=DEFAULT_FRAME_PERIOD_NS)):
+        super().__init__()
+        if isinstance(keyframes, bool) or not isinstance(keyframes, int) or keyframes < 1:
+            raise ValueError(f"keyframes must be a positive integer, got {keyframes!r}")
+        if not dt_s > 0:
+            raise ValueError(f"dt_s must be > 0, got {dt_s}")
+        self.sim = sim
+        self.rig = sim.rig
+        self.keyframes = keyframes
+        self.dt_s = float(dt_s)
+        self.command_timeout_s = float(command_timeout_s)
+        self.sync = sync
+        self.truth: list[SimTruth] = []
+        self._cond = threading.Condition()
+        self._command = None
+        self._has_command = False
+
+    @classmethod
+    def from_scene(cls, scene: str = "farmland", *, seed: int = 0, profile: str = "survey",
+                   scale: float = 1.0, keyframes: int = 10, **kw) -> "SimSource":
+        """A source over a new ``ClosedLoopSim(scene, seed, profile, scale)``."""
+        from clearance_engine.fixtures.sim import ClosedLoopSim   # renders: imported only when used
+        return cls(ClosedLoopSim(scene, seed=seed, profile=profile, scale=scale), keyframes, **kw)
+
+    def command(self, lat_deg: float | None = None, lon_deg: float | None = None,
+                alt_m: float | None = None, yaw_rad: float | None = None) -> None:
+        """Waypoint for the next step (WGS 84, ellipsoidal height; yaw clockwise
+        from north, None: keep); no position: hold where the UAV is."""
+        with self._cond:
+            self._command = None if lat_deg is None else (float(lat_deg), float(lon_deg), float(alt_m),
+                                                          None if yaw_rad is None else float(yaw_rad))
+            self._has_command = True
+            self._cond.notify_all()
+
+    def close(self) -> None:
+        self.request_stop()
+
+    def request_stop(self) -> None:
+        super().request_stop()
+        with self._cond:                 # wake a stream waiting for its command
+            self._cond.notify_all()
+
+    def _wait_command(self):
+        deadline = time.monotonic() + self.command_timeout_s
+        with self._cond:
+            while not self._has_command and not self._closed:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self._cond.wait(min(left, 0.1))
+            cmd, self._has_command, self._command = self._command, False, None
+        return cmd
+
+    def _truth(self, frame_ts_ns: int) -> SimTruth:
+        sim, world = self.sim, self.sim.world
+        p = np.asarray(sim.position_world, dtype=np.float64)
+        s, n = (float(v) for v in world.xy_to_line(p[0], p[1]))
+        offsets = [c.offset_m for c in world.conductors
+                   if c.span.tower_from.s_m <= s <= c.span.tower_to.s_m] or [c.offset_m for c in world.conductors]
+        standoff = float(min(abs(n - o) for o in offsets))
+        facing = -math.copysign(1.0, n) * np.asarray(world.r)      # horizontal, towards the line
+        h = np.asarray(sim.R_world_body)[:2, 0]
+        err = math.degrees(math.atan2(facing[0] * h[1] - facing[1] * h[0], float(facing @ h)))
+        return SimTruth(int(frame_ts_ns), p.copy(), standoff, err, s, n)
+
+    def _events(self, poses: _HoverPoses) -> Iterator[PairFrame]:
+        lat, lon, alt, _ = self.sim.pose_geodetic()
+        cmd = (lat, lon, alt, None)
+        for k in range(self.keyframes):
+            if self._closed:
+                return
+            if k > 0:
+                got = self._wait_command()
+                if self._closed:
+                    return
+                if got is None:           # hold: fly to where the UAV is now
+                    lat, lon, alt, _ = self.sim.pose_geodetic()
+                    got = (lat, lon, alt, None)
+                cmd = got
+            sfs = self.sim.step(*cmd, dt_s=self.dt_s)
+            poses.pose = sfs.pose
+            self.truth.append(self._truth(sfs.upper_ns))
+            frames = []
+            for pair, t in ((0, sfs.upper_ns), (1, sfs.lower_ns)):
+                refs = [ImageRef(f"cam{i}", t, image=sfs.images[i]) for i in (2 * pair, 2 * pair + 1)]
+                frames.append(PairFrame(pair, t, t + self.rig[2 * pair].timeshift_ns, *refs))
+            yield from frames
+
+    def frame_sets(self) -> Iterator[FrameSet]:
+        poses = _HoverPoses(hover_ns=self.sync.frame_period_ns or DEFAULT_FRAME_PERIOD_NS)
+        syncer = Synchronizer(poses, self.sync)
+        self.stats = syncer.stats
+        for fs in syncer.run(self._events(poses)):
             images = []
             for frame in (fs.upper, fs.lower):
                 for side in ("left", "right"):
