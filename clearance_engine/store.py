@@ -207,7 +207,14 @@ CREATE INDEX judgements_by_status ON judgements(judgement_set, status);
 CREATE INDEX measurements_by_span ON measurements(span_id, chainage_m);
 """
 
-MIGRATIONS: tuple[str, ...] = (_V1, _V2)
+# v3: how a run ended (completed, interrupted, error); NULL while running
+# or after a crash, so a SIGKILLed run reads as not ended.
+_V3 = """
+ALTER TABLE runs ADD COLUMN ended_at TEXT;
+ALTER TABLE runs ADD COLUMN end_reason TEXT;
+"""
+
+MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3)
 SCHEMA_VERSION = len(MIGRATIONS)
 
 
@@ -346,6 +353,9 @@ class FindingsStore:
                             f"{self.path}: run '{run_key}' was opened with rules {row['rules_id']} "
                             f"in {row['local_crs']}; cannot resume it with rules {manifest.rules_id} "
                             f"in {manifest.local_crs}")
+                    # running again: not ended until it says so
+                    db.execute("UPDATE runs SET ended_at = NULL, end_reason = NULL WHERE id = ?",
+                               (row["id"],))
                     return int(row["id"])
             live = db.execute("SELECT id, rules_id FROM judgement_sets WHERE id = ?",
                               (LIVE_JUDGEMENT_SET,)).fetchone()
@@ -367,9 +377,19 @@ class FindingsStore:
             return run_id
 
     def runs(self) -> list[dict]:
-        rows = self._db.execute("SELECT id, run_key, rules_id, local_crs, started_at FROM runs "
-                                "ORDER BY id").fetchall()
+        """Every run: id, run_key, rules_id, local_crs, started_at, ended_at and
+        end_reason (both None while running, or when the process died)."""
+        rows = self._db.execute("SELECT id, run_key, rules_id, local_crs, started_at, ended_at, "
+                                "end_reason FROM runs ORDER BY id").fetchall()
         return [dict(r) for r in rows]
+
+    def end_run(self, run_id: int, reason: str) -> None:
+        """Mark a run ended (``completed``, ``interrupted: ...``, ``error: ...``)."""
+        with self._write() as db:
+            cur = db.execute("UPDATE runs SET ended_at = ?, end_reason = ? WHERE id = ?",
+                             (_utc_now(), str(reason), int(run_id)))
+            if cur.rowcount == 0:
+                raise StoreError(f"{self.path}: no run {run_id}")
 
     def manifest(self, run_id: int) -> RunManifest:
         row = self._db.execute("SELECT manifest_json FROM runs WHERE id = ?", (run_id,)).fetchone()

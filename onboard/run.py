@@ -408,6 +408,13 @@ def run_source(source, *, corridor, corridor_path: Path, ruleset, db_path, run_k
                 _guidance_stats(summary)
             if error is not None and not summary.stop_reason:
                 summary.stop_reason = f"{type(error).__name__}: {error}"
+            if error is not None:
+                end = f"error: {summary.stop_reason}"
+            elif summary.interrupted:
+                end = f"interrupted: {summary.stop_reason or 'stop requested'}"
+            else:
+                end = "completed"
+            store.end_run(run_id, end)
             pm.hook.clearance_on_run_end(summary=summary.to_dict()
                                          | {"error": None if error is None else str(error)})
         if reader_error:

@@ -277,6 +277,7 @@ def test_sigkill_then_sigint_then_resume(tmp_path):
     killed = _frames_ro(db)                 # everything committed up to the kill
     assert 3 <= len(killed) < total
     _check_store(db)
+    assert _run_end(db) == (None, None)     # a killed run never said it ended
 
     # 2. restart: it resumes; Ctrl-C once it has committed two more
     proc = _start(tmp_path, db, loops, 0.25)
@@ -299,6 +300,7 @@ def test_sigkill_then_sigint_then_resume(tmp_path):
     assert len(killed) + d["judged"] + sum(d["degraded"].values()) == len(stopped) < total
     assert all(r[2] == r[4] == POINTS for r in stopped)
     _check_store(db)
+    assert _run_end(db)[1].startswith("interrupted")
 
     # 3. restart: it finishes the flight
     proc = _start(tmp_path, db, loops, 0.0)
@@ -315,3 +317,15 @@ def test_sigkill_then_sigint_then_resume(tmp_path):
     for r in stopped:
         assert kept[r[0]] == r
     assert all(r[2] == r[4] == POINTS for r in after)
+    ended_at, reason = _run_end(db)
+    assert reason == "completed" and ended_at is not None
+
+
+def _run_end(db):
+    import sqlite3
+
+    conn = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+    try:
+        return tuple(conn.execute("SELECT ended_at, end_reason FROM runs ORDER BY id DESC").fetchone())
+    finally:
+        conn.close()

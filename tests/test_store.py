@@ -420,3 +420,19 @@ def test_frames_committed_before_a_sigkill_survive_and_the_open_one_does_not(db)
         assert len(store.measurements()) == 4 * k
         assert [t["id"] for t in store.tracks()] == ["T1"]
         assert store._conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+
+
+def test_a_run_says_how_it_ended_and_a_resume_reopens_it(tmp_path):
+    db = tmp_path / "f.db"
+    with FindingsStore(db) as store:
+        m = make_manifest()
+        run = store.open_run(m, run_key="flight:x")
+        assert store.runs()[0]["ended_at"] is None and store.runs()[0]["end_reason"] is None
+        store.end_run(run, "interrupted: SIGINT")
+        assert store.runs()[0]["end_reason"] == "interrupted: SIGINT"
+        assert store.open_run(m, run_key="flight:x") == run
+        assert store.runs()[0]["end_reason"] is None          # running again
+        store.end_run(run, "completed")
+        assert store.runs()[0]["end_reason"] == "completed" and store.runs()[0]["ended_at"]
+        with pytest.raises(StoreError, match="no run 99"):
+            store.end_run(99, "completed")
