@@ -306,6 +306,7 @@ def run_source(source, *, corridor, corridor_path: Path, ruleset, db_path, run_k
     """
     t_run = time.perf_counter()
     pm = get_plugin_manager()
+    owns_pipeline = pipeline is None
     if pipeline is None:
         if source.rig is None:
             raise RecordingError("the source has no rig calibration (give one in its config)")
@@ -393,6 +394,8 @@ def run_source(source, *, corridor, corridor_path: Path, ruleset, db_path, run_k
                 source.request_stop()
             thread.join(timeout=10.0)
             source.close()
+            if owns_pipeline and hasattr(pipeline, "close"):
+                pipeline.close()            # its worker thread
             summary.dropped = q.dropped
             if guided is not None:
                 guided.link.close()

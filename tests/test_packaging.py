@@ -30,7 +30,9 @@ def test_wheel_contains_mapped_packages_and_data(tmp_path, repo_root):
     for want in ("clearance_engine/cli/__init__.py", "clearance_engine/plugins/console.py",
                  "clearance_engine/rulesets/gb50545.yaml", "clearance_engine/rulesets/rs2022-220kv.yaml",
                  "clearance_engine/rulesets/nesc-c2-2017.yaml", "clearance_engine/fixtures/corridor_demo.yaml",
-                 "clearance_engine/fixtures/demo_scene.py"):
+                 "clearance_engine/fixtures/demo_scene.py",
+                 "clearance_engine/plugins/data/ground_seg_classical.npz",     # shipped weights
+                 "clearance_engine/onboard/pipeline.py", "clearance_engine/plugins/line_detection.py"):
         assert want in names, want
     # Nothing squats generic top-level names in site-packages.
     tops = {n.split("/")[0] for n in names if not n.startswith("clearance_engine-")}
@@ -38,4 +40,6 @@ def test_wheel_contains_mapped_packages_and_data(tmp_path, repo_root):
     ep = next(n for n in names if n.endswith("entry_points.txt"))
     text = zipfile.ZipFile(wheel).read(ep).decode()
     assert "[clearance_engine]" in text and "clearance = clearance_engine.cli:main" in text
+    for plugin in ("line_detection", "line_3d", "ground_segmentation", "ground_stereo", "geometric_guidance"):
+        assert f"{plugin} = clearance_engine.plugins." in text, plugin
     assert clearance_engine.__version__ in wheel.name
