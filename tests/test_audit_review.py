@@ -265,6 +265,12 @@ def test_summary_per_span(flight_db):
     text = run("summary", flight_db).output.splitlines()
     assert text[1].startswith("span T1-T2: measurements 360  violation 30  warning 15")
     assert any("tree: min clearance 2.80 m (threshold 3.50 m, violation)" in ln for ln in text)
+    # coverage: judged plus unverified chainage per conductor, as the report computes it
+    unverified = {m["conductor_id"] for m in json.loads(
+        run("list", flight_db, "--json", "--status", "unverified").output)["measurements"]}
+    assert d["coverage"] and all(0.0 <= c["judged_fraction"] <= 1.0 for c in d["coverage"])
+    assert any(c["unverified_m"] > 0 for c in d["coverage"] if c["conductor_id"] in unverified)
+    assert any(ln.strip().startswith("coverage ") and "judged" in ln for ln in text)
 
 
 @pytest.mark.parametrize("args", [("show", "x"), ("summary",), ("review", "x", "--accept"),

@@ -222,11 +222,15 @@ def show_cmd(db, target_id, kind, judgement_set, as_json):
 @_fail_on
 @click.pass_context
 def summary_cmd(ctx, db, judgement_set, as_json, fail_on):
-    """Per span: measurements per status, minimum clearance per class, violations."""
-    from ..report import jsonable, span_summary
+    """Per span: measurements per status, minimum clearance per class, violations,
+    and coverage (judged versus measured chainage per conductor, 1 m bins)."""
+    from ..report import coverage, jsonable, span_summary
 
     with FindingsStore(db, create=False) as store:
         s = span_summary(store, judgement_set)
+        cov = coverage(store, judgement_set) if s["judgement_set"] is not None else []
+        s["coverage"] = [{k: c[k] for k in ("span_id", "conductor_id", "judged_m", "unverified_m",
+                                            "judged_fraction")} for c in cov]
         failing = _count_failing(store, fail_on, s["judgement_set"]) \
             if s["judgement_set"] is not None else (0, 0)
     if as_json:
@@ -244,6 +248,11 @@ def summary_cmd(ctx, db, judgement_set, as_json, fail_on):
         for cls, v in e["min_clearance"].items():
             click.echo(f"  {cls}: min clearance {_m(v['clearance_m'])} (threshold {_m(v['threshold_m'])}, "
                        f"{v['status']}) @ {_m(v['chainage_m'])}  measurement {v['measurement_id']}")
+        for c in s["coverage"]:
+            if c["span_id"] == e["span_id"]:
+                click.echo(f"  coverage {c['conductor_id']}: judged {c['judged_m']:.0f} m, unverified "
+                           f"{c['unverified_m']:.0f} m ({100 * c['judged_fraction']:.0f} % of the measured "
+                           "stretch judged)")
     _exit_if(ctx, fail_on, *failing)
 
 
