@@ -607,7 +607,8 @@ def sim_guidance(profile: str, rig, corridor, ruleset, *, side: str, span_id: st
     if profile not in SIM_PROFILES:
         raise ClearanceError(f"unknown guidance profile '{profile}' (profiles: {', '.join(SIM_PROFILES)})")
     reg = registry or build_registry()
-    bounds = {"max_step_m": gg.RECOMMENDED_MAX_STEP_M, "max_climb_m": gg.RECOMMENDED_MAX_CLIMB_M}
+    bounds = {"max_step_m": gg.RECOMMENDED_MAX_STEP_M, "max_climb_m": gg.RECOMMENDED_MAX_CLIMB_M,
+              "direction_smoothing": SIM_DIRECTION_SMOOTHING}
     desc = {"profile": profile, **bounds}
     if profile == "survey":
         section = planlib.section_from_corridor(corridor, span_id, side=side)
@@ -642,6 +643,9 @@ _PLANS: dict = {}
 # 0.5 m keeps the conductors at about 33 m, and a position error beyond it
 # costs coverage (unverified), never a false safe.
 SIM_PLAN_TOLERANCE_M = 0.5
+# Each frame set sees 10-15 m of conductor; its plan axis wobbles by a few
+# degrees (one key frame measured 9.9 deg off without smoothing).
+SIM_DIRECTION_SMOOTHING = 0.5
 
 
 def _plan(rig, ruleset, section):

@@ -151,6 +151,10 @@ class GeometricGuidance:
                        axis between consecutive good frame sets.
     hold_after_frames: int, >= 1: consecutive bad frame sets before holding.
     height_reference:  "fit" (all points) or "lowest" (the lowest conductor).
+    direction_smoothing: float in [0, 1): share of the previous line
+                       direction kept in the new one (0: each frame set's
+                       own axis; a real turn is still followed, with a lag of
+                       a few frame sets).
 
     Stateful: remembered direction of travel and side, last good target and
     the count of consecutive bad frame sets (``status`` / ``reason`` hold
@@ -163,7 +167,7 @@ class GeometricGuidance:
                  max_step_m: float | None = None, max_climb_m: float | None = None,
                  max_spread_m: float = 10.0,
                  max_turn_deg: float = 20.0, hold_after_frames: int = 3,
-                 height_reference: str = "fit"):
+                 height_reference: str = "fit", direction_smoothing: float = 0.0):
         if not (step_m > 0 and math.isfinite(step_m)):
             raise PluginError(f"geometric guidance: step_m must be > 0, got {step_m}")
         if not (standoff_m > 0 and math.isfinite(standoff_m)):
@@ -184,6 +188,10 @@ class GeometricGuidance:
                 raise PluginError(f"geometric guidance: {name} must be > 0 or None, got {v}")
         if not (0 < max_turn_deg <= 90):
             raise PluginError(f"geometric guidance: max_turn_deg must be in (0, 90], got {max_turn_deg}")
+        if not (0.0 <= direction_smoothing < 1.0):
+            raise PluginError(f"geometric guidance: direction_smoothing must be in [0, 1), got "
+                              f"{direction_smoothing}")
+        self.direction_smoothing = float(direction_smoothing)
         if int(hold_after_frames) < 1:
             raise PluginError(f"geometric guidance: hold_after_frames must be >= 1, got {hold_after_frames}")
         if height_reference not in HEIGHT_REFERENCES:
@@ -281,6 +289,12 @@ class GeometricGuidance:
             if turn > self.max_turn_deg:
                 return None, (f"line direction jumped {turn:.1f} deg (> {self.max_turn_deg:g} deg): "
                               f"inconsistent reconstruction")
+            if self.direction_smoothing > 0:
+                # one frame set sees 10-15 m of line: its axis wobbles by degrees;
+                # the line does not, so the previous direction keeps a share
+                prev = self._direction * math.copysign(1.0, float(d @ self._direction))
+                d = (1.0 - self.direction_smoothing) * d + self.direction_smoothing * prev
+                d = d / np.linalg.norm(d)
         s = X @ d
         self._direction = d
 

@@ -204,3 +204,29 @@ def test_flies_a_planned_profile_along_the_line(kind):
         assert np.linalg.norm(pts - t.position_world, axis=1).min() >= 20.0 - 1e-9
         assert abs(float(t.heading_world[:2] @ D)) < 1e-9
         uav = t.position_world
+
+
+def test_direction_smoothing_damps_a_wobbly_axis_and_still_follows_a_turn():
+    from clearance_engine.plugins.geometric_guidance import GeometricGuidance
+
+    def line(angle_deg, x0=0.0):
+        a = np.radians(angle_deg)
+        s = np.linspace(-6, 6, 40)
+        return np.column_stack([x0 + s * np.cos(a), s * np.sin(a), np.full(40, 30.0)])
+
+    uav = np.array([0.0, -25.0, 40.0])
+    plain, smooth = GeometricGuidance(), GeometricGuidance(direction_smoothing=0.5)
+    for g in (plain, smooth):
+        g.next_target(line(0.0), uav)
+    # one frame set whose axis is 8 deg off: the smoothed heading moves half as much
+    yaw_plain = plain.next_target(line(8.0), uav).yaw_rad
+    yaw_smooth = smooth.next_target(line(8.0), uav).yaw_rad
+    ref = GeometricGuidance().next_target(line(0.0), uav).yaw_rad
+    assert abs(np.degrees(yaw_smooth - ref)) == pytest.approx(abs(np.degrees(yaw_plain - ref)) / 2, abs=0.6)
+    # a line that really turned by 15 deg is followed within a few frame sets
+    for _ in range(6):
+        t = smooth.next_target(line(15.0), uav)
+    turned = GeometricGuidance().next_target(line(15.0), uav).yaw_rad
+    assert abs(np.degrees(t.yaw_rad - turned)) < 0.5
+    with pytest.raises(Exception, match="direction_smoothing"):
+        GeometricGuidance(direction_smoothing=1.0)
