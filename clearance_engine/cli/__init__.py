@@ -39,9 +39,11 @@ def main(verbose):
 
 def _register() -> None:
     # Command modules import cv2/torch only inside their commands.
-    from . import audit, corridor, demo, detect, evaluate, onboard, plan, plugins, rules, segment, sim, stereo
+    from . import (audit, corridor, demo, detect, evaluate, onboard, plan, plugins, rules, segment, sim,
+                   stereo, train)
 
-    for module in (rules, corridor, audit, plugins, demo, sim, stereo, detect, segment, onboard, evaluate, plan):
+    for module in (rules, corridor, audit, plugins, demo, sim, stereo, detect, segment, onboard, evaluate, plan,
+                   train):
         main.add_command(module.command)
     evaluate.command.add_command(stereo.eval_stereo)
     evaluate.command.add_command(onboard.eval_flight)

@@ -73,11 +73,23 @@ def command(images: Path, out: Path, backend: str) -> None:
 @click.option("--limit", type=int, default=None, help="Only the first N images of each subset.")
 @click.option("--extra", is_flag=True,
               help="Also score our 1-px centrelines (ours-centre) and a soft Canny (canny-soft).")
-def eval_detection(dataset: Path, nthresh: int, limit: int | None, extra: bool) -> None:
+@click.option("--learned", "learned", is_flag=True,
+              help="Also score the learned detector (needs torch; shipped weights unless --weights).")
+@click.option("--weights", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="Weights of the learned detector (implies --learned).")
+def eval_detection(dataset: Path, nthresh: int, limit: int | None, extra: bool, learned: bool,
+                   weights: Path | None) -> None:
     """Score power line detection on DATASET (PLDU/ and PLDM/, or images/ + masks/)
     against Canny and LSD baselines: ODS-F, OIS-F, MaxF, MAE, S-measure."""
     from clearance_engine.plugins import line_eval
 
     methods = ["ours", "canny", "lsd"] + (["ours-centre", "canny-soft"] if extra else [])
-    results = line_eval.evaluate(dataset, methods, nthresh=nthresh, limit=limit)
+    if learned or weights is not None:
+        from clearance_engine.plugins import learned as learned_plugin
+
+        if not learned_plugin.torch_available():
+            raise ClearanceError("--learned needs torch (pip install 'clearance-engine[perception]')")
+        results = learned_plugin.evaluate_detection(dataset, weights, methods, limit=limit, nthresh=nthresh)
+    else:
+        results = line_eval.evaluate(dataset, methods, nthresh=nthresh, limit=limit)
     click.echo(line_eval.format_table(results))
