@@ -620,8 +620,12 @@ def sim_guidance(profile: str, rig, corridor, ruleset, *, side: str, span_id: st
         desc.update(plan=pl.reason, standoff_m=pl.point.standoff_m, height_m=pl.point.height_m)
         target = float(pl.point.standoff_m)
     else:
-        opts = {"standoff_m": gg.DEFAULT_STANDOFF_M, **bounds}
-        desc.update(standoff_m=gg.DEFAULT_STANDOFF_M, height_m=0.0)
+        # The upper pair looks up (5 deg as published) through a narrow field
+        # (about 8 deg at 25 mm): level with the conductors it would see
+        # above them only, so fly low enough to centre them in its view.
+        below = -gg.DEFAULT_STANDOFF_M * math.tan(_elevation_rad(rig, 0))
+        opts = {"standoff_m": gg.DEFAULT_STANDOFF_M, "vertical_offset_m": below, **bounds}
+        desc.update(standoff_m=gg.DEFAULT_STANDOFF_M, height_m=below)
         target = gg.DEFAULT_STANDOFF_M
     entry = reg.get_entry(bk.GUIDANCE, guidance_name)
     if entry.name == "geometric" or guidance_name == "geometric":
@@ -634,6 +638,14 @@ def sim_guidance(profile: str, rig, corridor, ruleset, *, side: str, span_id: st
             else reg.create(bk.FLIGHT_LINK, link_entry.name))
     desc.update(guidance=entry.name, flight_link=link_entry.name, options=opts, direction=direction)
     return Guided(guidance, link, direction, target, desc)
+
+
+def _elevation_rad(rig, pair: int) -> float:
+    """Elevation (+ up) of the left camera's optical axis of ``pair`` in the
+    body frame (FRD: z down), from the rig calibration."""
+    R_cam_imu = np.asarray(rig.cameras[2 * pair].T_cam_imu, dtype=np.float64)[:3, :3]
+    axis = R_cam_imu[2]                      # optical axis (cam z) in the body frame
+    return math.atan2(-axis[2], math.hypot(axis[0], axis[1]))
 
 
 _PLANS: dict = {}

@@ -151,6 +151,11 @@ class GeometricGuidance:
                        axis between consecutive good frame sets.
     hold_after_frames: int, >= 1: consecutive bad frame sets before holding.
     height_reference:  "fit" (all points) or "lowest" (the lowest conductor).
+    cluster_gap_m:     float, m, > 0: points closer than this (plan) belong to
+                       one conductor for the direction fit (line_axis); it
+                       must exceed the points' spacing along a conductor
+                       (the pipeline samples every 0.5 m) and stay under
+                       the phase spacing (metres).
     direction_smoothing: float in [0, 1): share of the previous line
                        direction kept in the new one (0: each frame set's
                        own axis; a real turn is still followed, with a lag of
@@ -167,7 +172,8 @@ class GeometricGuidance:
                  max_step_m: float | None = None, max_climb_m: float | None = None,
                  max_spread_m: float = 10.0,
                  max_turn_deg: float = 20.0, hold_after_frames: int = 3,
-                 height_reference: str = "fit", direction_smoothing: float = 0.0):
+                 height_reference: str = "fit", direction_smoothing: float = 0.0,
+                 cluster_gap_m: float = 1.5):
         if not (step_m > 0 and math.isfinite(step_m)):
             raise PluginError(f"geometric guidance: step_m must be > 0, got {step_m}")
         if not (standoff_m > 0 and math.isfinite(standoff_m)):
@@ -192,6 +198,9 @@ class GeometricGuidance:
             raise PluginError(f"geometric guidance: direction_smoothing must be in [0, 1), got "
                               f"{direction_smoothing}")
         self.direction_smoothing = float(direction_smoothing)
+        if not cluster_gap_m > 0:
+            raise PluginError(f"geometric guidance: cluster_gap_m must be > 0, got {cluster_gap_m}")
+        self.cluster_gap_m = float(cluster_gap_m)
         if int(hold_after_frames) < 1:
             raise PluginError(f"geometric guidance: hold_after_frames must be >= 1, got {hold_after_frames}")
         if height_reference not in HEIGHT_REFERENCES:
@@ -272,13 +281,12 @@ class GeometricGuidance:
         q = pts[:, :2]
         c = q.mean(axis=0)
         X = q - c
-        vals, vecs = np.linalg.eigh(X.T @ X / len(X))
-        d = vecs[:, -1]                              # eigh sorts eigenvalues ascending
+        d = line_axis(q, self.cluster_gap_m)
         s = X @ d
         if s.max() - s.min() < self.min_extent_m:
             return None, (f"conductor points span {s.max() - s.min():.2f} m along the line "
                           f"(< {self.min_extent_m:g} m): no direction")
-        spread = math.sqrt(max(float(vals[0]), 0.0))
+        spread = math.sqrt(float(np.mean((X @ np.array([-d[1], d[0]])) ** 2)))
         if spread > self.max_spread_m:
             return None, (f"conductor points spread {spread:.2f} m (RMS) across the fitted line "
                           f"(> {self.max_spread_m:g} m): inconsistent reconstruction")
@@ -418,6 +426,44 @@ class GeometricGuidance:
         edge = hi if s_t > hi else lo
         slope = float(poly.deriv()(edge))
         return float(poly(edge)) + slope * (s_t - edge)
+
+
+def line_axis(points_xy: np.ndarray, gap_m: float = 1.5, max_points: int = 4000) -> np.ndarray:
+    """(2,) unit plan direction of the conductors: the principal axis of the
+    scatter *within* each conductor.
+
+    The points are split into conductors (chains of plan neighbours closer
+    than ``gap_m``) and each is centred on its own mean before the scatter
+    is summed. A narrow view sees a few metres of each of several parallel
+    phases metres apart; pooled, their spread across the line can exceed
+    their length and the pooled axis turns 90 deg (measured on the
+    published upper pair: 3.8 and 5.3 m of two phases 8 m apart). Above
+    ``max_points`` the pooled axis is used."""
+    q = np.asarray(points_xy, dtype=np.float64)
+    labels = np.zeros(len(q), dtype=np.int64)
+    if 2 < len(q) <= max_points:
+        near = np.hypot(*(q[:, None, :] - q[None, :, :]).transpose(2, 0, 1)) < gap_m
+        labels[:] = -1
+        k = 0
+        for i in range(len(q)):
+            if labels[i] >= 0:
+                continue
+            frontier = np.array([i])
+            labels[i] = k
+            while frontier.size:
+                nxt = np.flatnonzero(near[frontier].any(axis=0) & (labels < 0))
+                labels[nxt] = k
+                frontier = nxt
+            k += 1
+    S = np.zeros((2, 2))
+    for lab in np.unique(labels):
+        Y = q[labels == lab]
+        Y = Y - Y.mean(axis=0)
+        S += Y.T @ Y
+    if not np.any(S):                         # single points only: fall back to the pool
+        Y = q - q.mean(axis=0)
+        S = Y.T @ Y
+    return np.linalg.eigh(S)[1][:, -1]        # eigh sorts eigenvalues ascending
 
 
 @hookimpl

@@ -230,3 +230,23 @@ def test_direction_smoothing_damps_a_wobbly_axis_and_still_follows_a_turn():
     assert abs(np.degrees(t.yaw_rad - turned)) < 0.5
     with pytest.raises(Exception, match="direction_smoothing"):
         GeometricGuidance(direction_smoothing=1.0)
+
+
+def test_short_stretches_of_phases_far_apart_still_give_the_line_axis():
+    # A narrow view: 4 m of each of two phases 8 m apart across the line (the
+    # published upper pair at 20 m). Pooled, the points spread more across
+    # the line than along it; the axis must still run along the conductors.
+    from clearance_engine.plugins.geometric_guidance import line_axis
+
+    s = np.arange(-2.0, 2.0 + 1e-9, 0.5)
+    a = np.column_stack([s, np.zeros_like(s)])
+    b = np.column_stack([s + 1.0, np.full_like(s, 8.0)])
+    d = line_axis(np.vstack([a, b]))
+    assert abs(d[0]) > 0.999
+    # sampled every 1 m, with a bundle's two sub-conductors 0.4 m apart
+    s = np.arange(-10.0, 10.0, 1.0)
+    pts = np.vstack([np.column_stack([s, np.zeros_like(s)]), np.column_stack([s, np.full_like(s, 0.4)])])
+    assert abs(line_axis(pts)[0]) > 0.999
+    pts3 = np.column_stack([np.vstack([a, b]), np.full(len(a) + len(b), 30.0)])
+    t = GeometricGuidance().next_target(pts3, np.array([0.0, -25.0, 30.0]))
+    assert t is not None and abs(t.line_direction_world[0]) > 0.999
