@@ -171,7 +171,7 @@ class Pipeline:
             rectified[k] = self.rect[k].rectify(_bgr(left), _bgr(right))
             t["rectify"] += time.perf_counter() - t0
 
-        cond_world, lines_seen, line_prob = [], 0, {}
+        cond_world, cond_ids, lines_seen, line_prob = [], [], 0, {}
         for k in cfg.line_pairs:
             lr, rr = rectified[k]
             t0 = time.perf_counter()
@@ -186,11 +186,14 @@ class Pipeline:
             t["line_3d"] += time.perf_counter() - t0
             if keep.any():
                 world = self.rect_to_world(k, self._pose(fs, k), pts[keep])
-                ok = self.plausible_lines(world, line_id[keep])
+                match = self.match_design(world)
+                ok = self.plausible_lines(match, line_id[keep])
                 if ok.any():
                     cond_world.append(world[ok])
+                    cond_ids.append(match.conductor_id[ok])
                     lines_seen += len(np.unique(line_id[keep][ok]))
         cond = np.vstack(cond_world) if cond_world else np.empty((0, 3))
+        cond_id = np.concatenate(cond_ids) if cond_ids else np.empty(0, dtype=object)
 
         k = cfg.ground_pair
         pose = self._pose(fs, k)
@@ -222,7 +225,7 @@ class Pipeline:
         t["observability"] += time.perf_counter() - t0
         return Perceived(
             frame_ts=int(fs.frame_ts_ns), conductor_points_world=cond,
-            conductor_id=self.assign_conductors(cond), ground_points_world=ground,
+            conductor_id=cond_id, ground_points_world=ground,
             ground_labels=labels,
             observed_depth_m=obs.depth_m if obs is not None else np.zeros(0),
             column_reaches_surface=obs.reaches_surface if obs is not None else np.zeros(0, bool),
@@ -274,7 +277,33 @@ class Pipeline:
             roi |= np.cumsum(diff, axis=1)[:, :w] > 0
         return roi
 
-    def plausible_lines(self, points_world: np.ndarray, line_id: np.ndarray) -> np.ndarray:
+    def match_design(self, points_world: np.ndarray) -> "DesignMatch":
+        """Each point against the corridor's design conductors of its span (one
+        locate): plan and vertical distance to the nearest in plan, and the
+        id of the nearest in 3D within ``conductor_match_m`` (else None)."""
+        n = len(points_world)
+        match = DesignMatch(np.full(n, np.inf), np.full(n, np.inf), np.full(n, None, dtype=object))
+        if n == 0 or not self.corridor.conductors:
+            return match
+        where = self.corridor.locate(points_world)
+        best_3d = np.full(n, np.inf)
+        for c in self.corridor.conductors:
+            idx = np.flatnonzero(where.span_id == c.span_id)
+            if idx.size == 0:
+                continue
+            design = c.points_world(where.chainage_m[idx])
+            delta = design - points_world[idx]
+            plan = np.hypot(delta[:, 0], delta[:, 1])
+            nearer = np.isfinite(plan) & (plan < match.plan_m[idx])
+            match.plan_m[idx[nearer]] = plan[nearer]
+            match.vertical_m[idx[nearer]] = np.abs(delta[nearer, 2])
+            d3 = np.linalg.norm(delta, axis=1)
+            closer = np.isfinite(d3) & (d3 < best_3d[idx]) & (d3 <= self.config.conductor_match_m)
+            best_3d[idx[closer]] = d3[closer]
+            match.conductor_id[idx[closer]] = c.id
+        return match
+
+    def plausible_lines(self, match: "DesignMatch", line_id: np.ndarray) -> np.ndarray:
         """(N,) bool: points of the lines that lie where the corridor has conductors.
 
         A line whose median plan distance to every design conductor exceeds
@@ -283,48 +312,16 @@ class Pipeline:
         matched to another one), not a conductor: towers fix a conductor's
         plan position to wind swing, while its sag may differ from the design
         by metres. Without design conductors every line is kept."""
-        keep = np.ones(len(points_world), dtype=bool)
-        if len(points_world) == 0 or not self.corridor.conductors:
+        keep = np.ones(len(line_id), dtype=bool)
+        if not self.corridor.conductors:
             return keep
-        where = self.corridor.locate(points_world)
-        plan = np.full(len(points_world), np.inf)
-        vert = np.full(len(points_world), np.inf)
-        for c in self.corridor.conductors:
-            sel = where.span_id == c.span_id
-            if not sel.any():
-                continue
-            design = c.points_world(where.chainage_m[sel])
-            dp = np.hypot(*(design[:, :2] - points_world[sel, :2]).T)
-            idx = np.flatnonzero(sel)
-            better = np.isfinite(dp) & (dp < plan[idx])
-            plan[idx[better]] = dp[better]
-            vert[idx[better]] = np.abs(design[better, 2] - points_world[idx[better], 2])
         cfg = self.config
         for lid in np.unique(line_id):
             sel = line_id == lid
-            if not (np.median(plan[sel]) <= cfg.line_plan_gate_m
-                    and np.median(vert[sel]) <= cfg.line_vertical_gate_m):
+            if not (np.median(match.plan_m[sel]) <= cfg.line_plan_gate_m
+                    and np.median(match.vertical_m[sel]) <= cfg.line_vertical_gate_m):
                 keep[sel] = False
         return keep
-
-    def assign_conductors(self, points_world: np.ndarray) -> np.ndarray:
-        """(N,) object: the nearest design conductor's id within conductor_match_m, else None."""
-        ids = np.full(len(points_world), None, dtype=object)
-        if len(points_world) == 0 or not self.corridor.conductors:
-            return ids
-        where = self.corridor.locate(points_world)
-        best = np.full(len(points_world), np.inf)
-        for c in self.corridor.conductors:
-            sel = where.span_id == c.span_id
-            if not sel.any():
-                continue
-            design = c.points_world(where.chainage_m[sel])
-            d = np.linalg.norm(design - points_world[sel], axis=1)
-            idx = np.flatnonzero(sel)
-            better = np.isfinite(d) & (d < best[idx]) & (d <= self.config.conductor_match_m)
-            best[idx[better]] = d[better]
-            ids[idx[better]] = c.id
-        return ids
 
 
 def cross_profile(image: np.ndarray, centreline: np.ndarray, band_px: int = 3) -> np.ndarray:
@@ -372,6 +369,19 @@ def cell_medians(points_world: np.ndarray, labels: np.ndarray, cell_m: float, mi
     full = count >= min_points
     mid = order[start[full] + count[full] // 2]
     return pts[mid], np.asarray(labels)[mid]
+
+
+@dataclass(frozen=True)
+class DesignMatch:
+    """Reconstructed points against the design conductors (Pipeline.match_design).
+
+    plan_m / vertical_m: (N,) float64, m, to the design conductor nearest in
+    plan (inf off every span); conductor_id: (N,) object, the conductor
+    nearest in 3D within conductor_match_m, else None."""
+
+    plan_m: np.ndarray
+    vertical_m: np.ndarray
+    conductor_id: np.ndarray
 
 
 @dataclass(frozen=True)

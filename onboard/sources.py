@@ -279,6 +279,16 @@ def load_capture_config(path) -> CaptureConfig:
     return parse_capture_config(data, str(path), path.parent)
 
 
+def _with_live_images(fs: FrameSet) -> FrameSet:
+    """The frame set with the images its pair frames carry in memory attached."""
+    images = []
+    for frame in (fs.upper, fs.lower):
+        for side in ("left", "right"):
+            ref = None if frame is None else getattr(frame, side)
+            images.append(None if ref is None else ref.image)
+    return fs.with_images(tuple(images))
+
+
 class CaptureSource(Source):
     """Frame sets from live cameras (or videos / image sequences) via VideoCapture.
 
@@ -438,12 +448,7 @@ class CaptureSource(Source):
         syncer = Synchronizer(self.poses, self.sync)
         self.stats = syncer.stats
         for fs in syncer.run(self._events()):
-            images = []
-            for frame in (fs.upper, fs.lower):
-                for side in ("left", "right"):
-                    ref = None if frame is None else getattr(frame, side)
-                    images.append(None if ref is None else ref.image)
-            yield fs.with_images(tuple(images))
+            yield _with_live_images(fs)
 
 
 # --------------------------------------------------------------------------
@@ -594,9 +599,4 @@ class SimSource(Source):
         syncer = Synchronizer(poses, self.sync)
         self.stats = syncer.stats
         for fs in syncer.run(self._events(poses)):
-            images = []
-            for frame in (fs.upper, fs.lower):
-                for side in ("left", "right"):
-                    ref = None if frame is None else getattr(frame, side)
-                    images.append(None if ref is None else ref.image)
-            yield fs.with_images(tuple(images))
+            yield _with_live_images(fs)

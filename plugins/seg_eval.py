@@ -28,7 +28,8 @@ from clearance_engine.errors import ClearanceError
 from clearance_engine.metrics_segmentation import IGNORE_INDEX, SegmentationScores, score
 from clearance_engine.records import GROUND_CLASSES
 
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
+from .line_eval import list_images, read_image
+
 AERIAL_COLORS = "mask_colors_actual.json"
 # aerial-seg class name (prefix) -> our class index (None: not scored)
 AERIAL_TO_OURS = {"Building": GROUND_CLASSES.index("building"), "Land": GROUND_CLASSES.index("other"),
@@ -37,17 +38,6 @@ AERIAL_TO_OURS = {"Building": GROUND_CLASSES.index("building"), "Land": GROUND_C
 LOWER_CAMERAS = ("cam2", "cam3")
 
 Sample = tuple[str, np.ndarray, np.ndarray]
-
-
-def read_image(path: Path) -> np.ndarray:
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ClearanceError(f"{path}: not a readable image")
-    return img
-
-
-def list_images(folder: Path) -> list[Path]:
-    return sorted(p for p in Path(folder).iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
 def aerial_palette(colors_json: Path) -> dict[tuple[int, int, int], int]:

@@ -68,3 +68,30 @@ def test_cross_profile_peaks_on_the_line_not_on_the_drawn_band():
     est = (col[win] * rows[win]).sum() / col[win].sum()
     assert abs(est - centre) < 0.2
     assert cross_profile(img, np.zeros((h, w), bool)).max() == 0
+
+
+def test_lines_off_the_design_conductors_are_dropped_and_the_rest_named(repo_root):
+    from types import SimpleNamespace
+
+    from clearance_engine.corridor import load_corridor
+    from clearance_engine.onboard.pipeline import Pipeline, PipelineConfig
+
+    corridor = load_corridor(repo_root / "fixtures" / "flights" / "farmland-survey-s0" / "corridor.yaml")
+    c = corridor.conductors[0]
+    span = corridor.span(c.span_id)
+    n = np.array([-span.direction[1], span.direction[0], 0.0])
+    on = c.points_world(np.linspace(150.0, 160.0, 21))
+    off = on + 30.0 * n                                       # 30 m beside: no conductor there
+    pipe = SimpleNamespace(corridor=corridor, config=PipelineConfig())
+    pts = np.vstack([on, off])
+    line_id = np.r_[np.zeros(21, int), np.ones(21, int)]
+    match = Pipeline.match_design(pipe, pts)
+    assert np.all(match.plan_m[:21] < 1e-6) and np.all(match.conductor_id[:21] == c.id)
+    keep = Pipeline.plausible_lines(pipe, match, line_id)
+    # the line on the design conductor stays; one far beside every conductor is a wrong pairing
+    assert np.all(match.plan_m[21:] > PipelineConfig().line_plan_gate_m)
+    assert keep[:21].all() and not keep[21:].any()
+    far = on + np.array([0.0, 0.0, 40.0])                    # 40 m above: not a conductor
+    m2 = Pipeline.match_design(pipe, far)
+    assert not Pipeline.plausible_lines(pipe, m2, np.zeros(21, int)).any()
+    assert all(i is None for i in m2.conductor_id)

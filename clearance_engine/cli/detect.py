@@ -10,22 +10,11 @@ from ..errors import ClearanceError
 
 
 def _resolve(backend: str):
-    """The named line detector, resolved through the plugin registry once.
-
-    While no loaded plugin registers a line detector at all, the default
-    plugin module is asked directly (the same BackendSpec).
-    """
+    """The named line detector, from the plugin registry (its errors name the
+    backends that are available)."""
     from ..pluginmanager import build_registry
 
-    registry = build_registry()
-    if registry.names("line_detector"):
-        return registry.create("line_detector", backend)
-    from clearance_engine.plugins import line_detection
-
-    for spec in line_detection.clearance_register_line_detectors():
-        if spec.name == backend:
-            return spec.factory()
-    raise ClearanceError(f"unknown line_detector backend {backend!r}; available: classical")
+    return build_registry().create("line_detector", backend)
 
 
 def detect_folder(images: Path, out: Path, backend: str = "classical") -> list[Path]:

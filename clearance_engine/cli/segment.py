@@ -11,22 +11,11 @@ from ..errors import ClearanceError
 
 
 def _resolve(backend: str):
-    """The named ground segmenter, resolved through the plugin registry once.
-
-    While no loaded plugin registers a ground segmenter at all, the default
-    plugin module is asked directly (the same BackendSpec).
-    """
+    """The named ground segmenter, from the plugin registry (its errors name the
+    backends that are available)."""
     from ..pluginmanager import build_registry
 
-    registry = build_registry()
-    if registry.names("ground_segmenter"):
-        return registry.create("ground_segmenter", backend)
-    from clearance_engine.plugins import ground_segmentation
-
-    for spec in ground_segmentation.clearance_register_ground_segmenters():
-        if spec.name == backend:
-            return spec.factory()
-    raise ClearanceError(f"unknown ground_segmenter backend {backend!r}; available: classical")
+    return build_registry().create("ground_segmenter", backend)
 
 
 def segment_folder(images: Path, out: Path, backend: str = "classical") -> list[Path]:
