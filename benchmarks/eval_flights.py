@@ -53,6 +53,7 @@ def main(argv=None) -> int:
             f"{'bias m':>7} {'violating':>9} {'confirmed':>9} {'false trk':>9} {'false safe':>10} "
             f"{'safe near':>9} {'s/frame':>7}")
     print(head)
+    stages = []
     for name, path in flights:
         with tempfile.TemporaryDirectory() as tmp:
             db = Path(tmp) / "findings.db"
@@ -64,6 +65,10 @@ def main(argv=None) -> int:
               f"{ev.clearance_mae_m:>6.3f} {ev.clearance_p95_m:>6.3f} {ev.clearance_bias_m:>+7.3f} "
               f"{len(ev.violating_obstacles):>9} {len(ev.found_confirmed):>9} {len(ev.false_tracks):>9} "
               f"{ev.false_safe:>10} {ev.safe_near_violation:>9} {lat:>7.2f}", flush=True)
+        stages.append((name, summary.stage_latency_s))
+    print("\nper-stage latency, median s (p95)")
+    for name, per in stages:
+        print(f"{name:<26} " + "  ".join(f"{st} {v['median']:.3f} ({v['p95']:.3f})" for st, v in per.items()))
     return 0
 
 
