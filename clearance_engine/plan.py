@@ -66,8 +66,10 @@ Search and choice
 -----------------
 Every (standoff, height) on a grid (``grid_m``, default 0.5 m) over
 ``standoff_range_m`` x ``height_range_m`` is *feasible* when its observed
-depth reaches ``D`` and its distance to every conductor is at least
-``min_distance_m``. Its *tolerance* is the Chebyshev distance (m) to the
+depth reaches ``D``, its distance to every conductor is at least
+``min_distance_m`` and, with ``max_range_m``, the column conductor is
+within detection range (a conductor narrower than about 3 px in the image
+is lost: :func:`detection_range_m`). Its *tolerance* is the Chebyshev distance (m) to the
 nearest infeasible cell or the edge of the grid: the position error in
 standoff and height, together, the profile survives. The chosen profile is,
 among the cells of tolerance at least ``tolerance_m`` (default 2 m, the
@@ -110,6 +112,9 @@ class PlanParams:
                       (the same pair, as in the survey profile); another pair
                       (0: the published configuration, lines from the upper
                       pair) must also see the column conductor.
+    max_range_m:      largest slant range from the UAV to the column conductor
+                      at which the conductors are still detected
+                      (:func:`detection_range_m`); inf: no limit.
     """
 
     min_distance_m: float = 20.0
@@ -121,8 +126,11 @@ class PlanParams:
     edge_margin_px: float = 0.0
     pair: int = 1
     lines_pair: int | None = None
+    max_range_m: float = math.inf
 
     def __post_init__(self):
+        if not self.max_range_m > 0:
+            raise PlanError(f"plan: max_range_m must be > 0, got {self.max_range_m}")
         for name in ("min_distance_m", "min_coverage_m", "grid_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -208,6 +216,23 @@ def _num(x: float):
 # --------------------------------------------------------------------------
 # inputs
 # --------------------------------------------------------------------------
+
+# Narrowest conductor image the detectors find (px): measured in the closed
+# loop, the classical detector lost 2.5 px conductors (46 m at 16 mm) and
+# held 3.5 px ones (33 m).
+MIN_LINE_WIDTH_PX = 3.5
+
+
+def detection_range_m(rig, pair: int, diameter_m: float, min_width_px: float = MIN_LINE_WIDTH_PX) -> float:
+    """Slant range (m) at which a conductor of ``diameter_m`` is
+    ``min_width_px`` wide in pair ``pair``'s left camera: f_px * d / w."""
+    if not (diameter_m > 0 and min_width_px > 0):
+        raise PlanError(f"plan: diameter_m and min_width_px must be > 0, got {diameter_m}, {min_width_px}")
+    _check_rig(rig, pair)
+    cam = rig.pair(pair)[0]
+    f_px = 0.5 * (float(cam.intrinsics[0]) + float(cam.intrinsics[1]))
+    return f_px * float(diameter_m) / float(min_width_px)
+
 
 def required_depth_m(ruleset, area: str | None = None) -> float:
     """Largest vertical rule distance plus warning margin (every area unless ``area``)."""
@@ -413,8 +438,10 @@ def evaluate_profile(rig, ruleset, standoff_m: float, height_m: float, *, sectio
     seen = float(_observed_depth(rig, params, R, ys, hs, depth)[0, 0])
     dist = float(_min_distance(_section(section), ys, hs)[0])
     ok_depth, ok_dist = seen >= depth - 1e-9, dist >= params.min_distance_m - 1e-9
+    slant = math.hypot(standoff_m, height_m)
+    ok_range = slant <= params.max_range_m + 1e-9
     point = ProfilePoint(float(standoff_m), float(height_m), seen, dist,
-                         math.hypot(standoff_m, height_m), ok_depth and ok_dist,
+                         slant, ok_depth and ok_dist and ok_range,
                          height_above_top_m=_above_top(_section(section), height_m))
     band = seen_band(rig, R, float(standoff_m), float(height_m), params)
     if point.feasible:
@@ -430,6 +457,9 @@ def evaluate_profile(rig, ruleset, standoff_m: float, height_m: float, *, sectio
                        f"they see it {where}")
         if not ok_dist:
             why.append(f"a conductor is {dist:.1f} m away (minimum {params.min_distance_m:g} m)")
+        if not ok_range:
+            why.append(f"the column conductor is {slant:.1f} m away, beyond the detection range "
+                       f"({params.max_range_m:.1f} m)")
         reason = "cannot: " + "; ".join(why)
     return Plan(point.feasible, depth, params.min_distance_m, math.degrees(psi), point, reason,
                 _conductors_note(section), best_observed_depth_m=seen, searched_cells=1,
@@ -471,7 +501,8 @@ def plan_profile(rig, ruleset, *, section=None, area: str | None = None,
     Y, H = np.meshgrid(ys, hs, indexing="ij")
     dist = _min_distance(section, Y, H)
     safe = dist >= params.min_distance_m - 1e-9
-    feasible = safe & (seen >= depth - 1e-9)
+    near = np.hypot(Y, H) <= params.max_range_m + 1e-9
+    feasible = safe & near & (seen >= depth - 1e-9)
     tol = _tolerance(feasible, g)
     common = dict(required_depth_m=depth, min_distance_m=params.min_distance_m,
                   heading_from_normal_deg=math.degrees(psi), conductors=_conductors_note(section),
@@ -483,6 +514,9 @@ def plan_profile(rig, ruleset, *, section=None, area: str | None = None,
         if feasible.any():
             reason = (f"cannot: the column down to {depth:g} m is seen from a safe distance only with "
                       f"{common['best_tolerance_m']:g} m of tolerance (needs {params.tolerance_m:g} m)")
+        elif (safe & (seen >= depth - 1e-9)).any():
+            reason = (f"cannot: the column down to {depth:g} m is seen from a safe distance only beyond "
+                      f"the detection range ({params.max_range_m:.1f} m to the column conductor)")
         elif safe.any():
             reason = (f"cannot: from {params.min_distance_m:g} m or more from every conductor, both cameras "
                       f"of pair {params.pair} see the column below the lowest conductor at most "

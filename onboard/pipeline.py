@@ -180,9 +180,9 @@ class Pipeline:
             t["line_detection"] += time.perf_counter() - t0
             t0 = time.perf_counter()
             prof_l, prof_r = self._both(cross_profile, (lr, cl_l), (rr, cl_r))
-            pts, line_id = _reconstruct(self.line3d, cl_l, cl_r, self.rect[k], prof_l, prof_r,
-                                        self._up_rect(k, self._pose(fs, k)), cfg.conductor_step_m)
-            keep = _big_lines(line_id, cfg.min_line_points)
+            pts, line_id, keep = reconstruct_lines(
+                self.line3d, self.rect[k], self._up_rect(k, self._pose(fs, k)), (cl_l, cl_r),
+                (prof_l, prof_r), (prob_l, prob_r), cfg.conductor_step_m, cfg.min_line_points)
             t["line_3d"] += time.perf_counter() - t0
             if keep.any():
                 world = self.rect_to_world(k, self._pose(fs, k), pts[keep])
@@ -398,6 +398,26 @@ def _bgr(image: np.ndarray) -> np.ndarray:
     if image.ndim == 2:
         return np.repeat(image[:, :, None], 3, axis=2)
     return image
+
+
+def reconstruct_lines(line3d, calibration, up_rect, centrelines, profiles, bands, step_m: float,
+                      min_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Conductor points (rectified camera frame), line ids and the mask of
+    lines with at least ``min_points`` points, from one pair's centrelines
+    (left, right) with the cross-``profiles`` for sub-pixel centres.
+
+    When the profiles give no line the detector's ``bands`` are tried: a
+    bundle seen end-on is two dark lines a few px apart, its DoG profile has
+    two peaks and the sub-pixel centres scatter past the reconstructor's
+    limit, while the band is one peak per bundle (measured on the published
+    start frame: 76 -> 499 row crossings, 0 -> 2 lines)."""
+    cl_l, cl_r = centrelines
+    pts, line_id = _reconstruct(line3d, cl_l, cl_r, calibration, *profiles, up_rect, step_m)
+    keep = _big_lines(line_id, min_points)
+    if not keep.any() and np.any(cl_l) and np.any(cl_r):
+        pts, line_id = _reconstruct(line3d, cl_l, cl_r, calibration, *bands, up_rect, step_m)
+        keep = _big_lines(line_id, min_points)
+    return pts, line_id, keep
 
 
 def _reconstruct(line3d, cl_l, cl_r, calibration, prob_l, prob_r, up_rect, step_m):

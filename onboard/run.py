@@ -56,6 +56,8 @@ from clearance_engine.corridor import load_corridor
 from clearance_engine.engine import Engine
 from clearance_engine.errors import ClearanceError, RecordingError
 from clearance_engine.judge import JudgeParams
+from clearance_engine.keepout import DESIGN_ALLOWANCE_M, DesignKeepout
+from clearance_engine.plan import MIN_LINE_WIDTH_PX
 from clearance_engine.pluginmanager import build_registry, get_plugin_manager, list_plugins
 from clearance_engine.records import STATUSES
 from clearance_engine.rules import load_ruleset
@@ -85,7 +87,9 @@ class RunSummary:
     delivering the frame set to its commit (queue wait included).
     Guided runs: standoff_m / heading_error_deg statistics over the key
     frames (median, p95 of the absolute heading error, min/max of the
-    standoff), their targets, and ``keyframes`` (one dict per key frame).
+    standoff), their targets, and ``keyframes`` (one dict per key frame);
+    true_min_distance_m: the closest the simulated UAV came to any true
+    wire (3D); keepout_status: the design keep-out's decisions.
     """
 
     source: str
@@ -113,6 +117,8 @@ class RunSummary:
     guidance: dict = field(default_factory=dict)
     commands_sent: int = 0
     guidance_status: dict[str, int] = field(default_factory=dict)
+    keepout_status: dict[str, int] = field(default_factory=dict)
+    true_min_distance_m: float = math.nan
     standoff_target_m: float = math.nan
     standoff_m: dict[str, float] = field(default_factory=dict)
     heading_error_deg: dict[str, float] = field(default_factory=dict)
@@ -281,13 +287,16 @@ class StatusLine:
 class Guided:
     """Guidance of a closed-loop run: the backend, the flight link, the way
     along the line (+1: from -> to of the span, -1: back) and the profile's
-    standoff target (m), for the summary."""
+    standoff target (m), for the summary; keepout: the design conductors'
+    keep-out every command is checked against (clearance_engine.keepout),
+    None when the corridor has no design conductors."""
 
     guidance: object
     link: object
     direction: float = 1.0
     standoff_target_m: float = math.nan
     description: dict = field(default_factory=dict)
+    keepout: DesignKeepout | None = None
 
 
 def run_source(source, *, corridor, corridor_path: Path, ruleset, db_path, run_key: str | None,
@@ -484,7 +493,7 @@ def _guide(fs, perceived, guided: Guided, source, corridor, summary, n_lines, re
     truth = _truth_of(source, fs.frame_ts_ns)
     if truth is not None:
         record.update(standoff_m=truth.standoff_m, heading_error_deg=truth.heading_error_deg,
-                      chainage_m=truth.chainage_m)
+                      chainage_m=truth.chainage_m, true_min_distance_m=truth.min_distance_m)
     target = None
     if pose is not None:
         uav = corridor.to_world(pose.lon_deg, pose.lat_deg, pose.alt_m)[0]
@@ -498,6 +507,16 @@ def _guide(fs, perceived, guided: Guided, source, corridor, summary, n_lines, re
     status = "none" if target is None else str(target.extra.get("status", "ok"))
     summary.guidance_status[status] = summary.guidance_status.get(status, 0) + 1
     record["guidance"] = status
+    if target is not None and pose is not None and guided.keepout is not None:
+        # the backend knows only the reconstructed conductors; the corridor knows them all
+        ko = guided.keepout.enforce(target.position_world, uav, target.heading_world)
+        summary.keepout_status[ko.status] = summary.keepout_status.get(ko.status, 0) + 1
+        record["keepout"] = ko.as_dict()
+        if ko.status != "clear":
+            move = ko.position_world[:2] - uav[:2]
+            step = float(move @ target.line_direction_world[:2]) if ko.status == "pushed" else 0.0
+            target = dataclasses.replace(target, position_world=ko.position_world, step_m=step,
+                                         extra=dict(target.extra, keepout=ko.as_dict()))
     if target is None or pose is None:
         if hasattr(source, "command"):
             source.command()                   # hold where the UAV is
@@ -552,6 +571,10 @@ def _guidance_stats(summary: RunSummary) -> None:
             err = np.abs(st - summary.standoff_target_m)
             summary.standoff_m.update(abs_error_median=float(np.median(err)),
                                       abs_error_max=float(err.max()))
+    near = np.array([k["true_min_distance_m"] for k in summary.keyframes if "true_min_distance_m" in k],
+                    dtype=np.float64)
+    if len(near):
+        summary.true_min_distance_m = float(np.nanmin(near))
     if len(he):
         a = np.abs(he)
         summary.heading_error_deg = {"median": float(np.median(he)), "abs_median": float(np.median(a)),
@@ -590,7 +613,9 @@ def run_flight(flight_path, db_path, *, corridor_path=None, standard=None, volta
 
 
 def sim_guidance(profile: str, rig, corridor, ruleset, *, side: str, span_id: str | None = None,
-                 direction: float = 1.0, link_name: str | None = None, guidance_name: str | None = None, registry=None) -> Guided:
+                 direction: float = 1.0, link_name: str | None = None, guidance_name: str | None = None,
+                 registry=None, keepout_allowance_m: float = DESIGN_ALLOWANCE_M,
+                 min_line_width_px: float | None = MIN_LINE_WIDTH_PX) -> Guided:
     """Guidance and flight link of a closed-loop run flying ``profile``.
 
     ``survey``: the profile ``clearance plan`` computes from the rig's
@@ -599,7 +624,12 @@ def sim_guidance(profile: str, rig, corridor, ruleset, *, side: str, span_id: st
     a rig that cannot fly it is a ClearanceError. ``published``: as
     published, the minimum standoff (20 m) from the nearest conductor at
     the conductors' mean height, wherever the lower pair then looks.
-    Moves bounded by the RECOMMENDED_* limits of the guidance plugin.
+    Moves bounded by the RECOMMENDED_* limits of the guidance plugin. Every
+    command also keeps the minimum distance (plus ``keepout_allowance_m``)
+    from the corridor's design conductors (clearance_engine.keepout).
+    ``min_line_width_px``: the survey profile keeps the conductors at least
+    this wide in the lower images (detection range); None: no range limit
+    (perception that does not detect lines, e.g. the simulator's truth).
     """
     from clearance_engine import plan as planlib
     from clearance_engine.plugins import geometric_guidance as gg
@@ -612,12 +642,15 @@ def sim_guidance(profile: str, rig, corridor, ruleset, *, side: str, span_id: st
     desc = {"profile": profile, **bounds}
     if profile == "survey":
         section = planlib.section_from_corridor(corridor, span_id, side=side)
-        pl = _plan(rig, ruleset, section)
+        span = corridor.span(span_id) if span_id is not None else corridor.spans[0]
+        diameter = max(c.diameter_m for c in corridor.conductors if c.span_id == span.id)
+        pl = _plan(rig, ruleset, section, diameter, min_line_width_px)
         if not pl.feasible:
             raise ClearanceError(f"--profile survey: this rig cannot fly the survey profile: {pl.reason}")
         opts = {"standoff_m": float(pl.point.standoff_m), "vertical_offset_m": float(pl.point.height_m),
                 "height_reference": "lowest", "min_distance_m": float(pl.min_distance_m), **bounds}
-        desc.update(plan=pl.reason, standoff_m=pl.point.standoff_m, height_m=pl.point.height_m)
+        desc.update(plan=pl.reason, standoff_m=pl.point.standoff_m, height_m=pl.point.height_m,
+                    plan_tolerance_m=pl.point.tolerance_m, slant_range_m=pl.point.slant_range_m)
         target = float(pl.point.standoff_m)
     else:
         # The upper pair looks up (5 deg as published) through a narrow field
@@ -637,7 +670,14 @@ def sim_guidance(profile: str, rig, corridor, ruleset, *, side: str, span_id: st
     link = (reg.create(bk.FLIGHT_LINK, link_entry.name, max_commands=1000) if link_entry.name == "log"
             else reg.create(bk.FLIGHT_LINK, link_entry.name))
     desc.update(guidance=entry.name, flight_link=link_entry.name, options=opts, direction=direction)
-    return Guided(guidance, link, direction, target, desc)
+    keepout = None
+    if corridor.conductors:
+        min_distance = float(opts.get("min_distance_m", opts["standoff_m"]))
+        keepout = DesignKeepout(corridor, min_distance, keepout_allowance_m, max_move_m=bounds["max_step_m"])
+        desc.update(keepout={"min_distance_m": min_distance, "allowance_m": keepout_allowance_m})
+    else:
+        desc.update(keepout="none: the corridor has no design conductors")
+    return Guided(guidance, link, direction, target, desc, keepout)
 
 
 def _elevation_rad(rig, pair: int) -> float:
@@ -649,30 +689,40 @@ def _elevation_rad(rig, pair: int) -> float:
 
 
 _PLANS: dict = {}
-# The +-2 m-tolerant survey point lies 46 m from the line, where a 26.8 mm
-# conductor is 2.5 px wide at the lower pair's 16 mm focal length and the
-# classical detector loses it (measured: no lines after the first move);
-# 0.5 m keeps the conductors at about 33 m, and a position error beyond it
+# The closed loop asks for a profile that survives a 2 m position error; a
+# rig that has none within the detection range (the survey rig: 0.5 m, with
+# the 26.8 mm conductors at most 32.7 m away) flies the most tolerant one it
+# has, down to SIM_MIN_TOLERANCE_M. A position error beyond the tolerance
 # costs coverage (unverified), never a false safe.
-SIM_PLAN_TOLERANCE_M = 0.5
+SIM_PLAN_TOLERANCE_M = 2.0
+SIM_MIN_TOLERANCE_M = 0.5
 # Each frame set sees 10-15 m of conductor; its plan axis wobbles by a few
 # degrees (one key frame measured 9.9 deg off without smoothing).
 SIM_DIRECTION_SMOOTHING = 0.5
 
 
-def _plan(rig, ruleset, section):
-    """plan_profile, remembered per (rig calibration, rule table, section) in
-    this process: a pure function of them, and a few seconds of search."""
+def _plan(rig, ruleset, section, diameter_m: float, min_line_width_px: float | None):
+    """The most tolerant survey profile (SIM_PLAN_TOLERANCE_M down to
+    SIM_MIN_TOLERANCE_M) with the conductors (``diameter_m``) within the
+    lower pair's detection range; remembered per (rig calibration, rule
+    table, section) in this process: a pure function of them, and a few
+    seconds of search."""
     from clearance_engine import plan as planlib
 
     cams = tuple((c.name, c.model, tuple(c.intrinsics), tuple(c.distortion_coeffs), tuple(c.resolution),
                   np.asarray(c.T_cam_imu).tobytes()) for c in rig.cameras)
-    key = (cams, ruleset.id, np.asarray(section).tobytes(), SIM_PLAN_TOLERANCE_M)
+    key = (cams, ruleset.id, np.asarray(section).tobytes(), float(diameter_m), min_line_width_px)
     if key not in _PLANS:
         if len(_PLANS) > 8:
             _PLANS.clear()
-        _PLANS[key] = planlib.plan_profile(rig, ruleset, section=section,
-                                           params=planlib.PlanParams(tolerance_m=SIM_PLAN_TOLERANCE_M))
+        reach = (math.inf if min_line_width_px is None
+                 else planlib.detection_range_m(rig, 1, diameter_m, min_line_width_px))
+        params = planlib.PlanParams(tolerance_m=SIM_PLAN_TOLERANCE_M, max_range_m=reach)
+        pl = planlib.plan_profile(rig, ruleset, section=section, params=params)
+        if not pl.feasible and math.isfinite(pl.best_tolerance_m) and pl.best_tolerance_m >= SIM_MIN_TOLERANCE_M:
+            params = dataclasses.replace(params, tolerance_m=pl.best_tolerance_m)
+            pl = planlib.plan_profile(rig, ruleset, section=section, params=params)
+        _PLANS[key] = pl
     return _PLANS[key]
 
 
@@ -680,11 +730,13 @@ def run_sim(db_path, *, scene: str = "farmland", seed: int = 0, profile: str = "
             keyframes: int = 10, scale: float = 1.0, dt_s: float = 5.0, direction: float = 1.0,
             config: PipelineConfig = PipelineConfig(), confirm_frames: int = 2,
             link_name: str | None = None, guidance_name: str | None = None, make_pipeline=None,
-            progress=None, status=None, stop: threading.Event | None = None) -> RunSummary:
+            progress=None, status=None, stop: threading.Event | None = None,
+            min_line_width_px: float | None = MIN_LINE_WIDTH_PX) -> RunSummary:
     """The closed loop: the simulator flies where the guidance commands.
 
     make_pipeline: ``make_pipeline(source, corridor) -> pipeline`` instead of
-    the perception chain (tests: perception from the simulator's truth)."""
+    the perception chain (tests: perception from the simulator's truth);
+    min_line_width_px: see :func:`sim_guidance`."""
     from clearance_engine.fixtures import sim as simlib
     from clearance_engine.recording import write_rig
 
@@ -703,8 +755,8 @@ def run_sim(db_path, *, scene: str = "farmland", seed: int = 0, profile: str = "
         reg = build_registry()
         guided = sim_guidance(profile, source.rig, corridor, ruleset,
                               side="right" if world.flight_side > 0 else "left", span_id=world.flight_span,
-                              direction=direction,
-                              link_name=link_name, guidance_name=guidance_name, registry=reg)
+                              direction=direction, link_name=link_name, guidance_name=guidance_name,
+                              registry=reg, min_line_width_px=min_line_width_px)
         key = None        # every closed-loop flight is a run of its own (it cannot be resumed)
         pipeline = None if make_pipeline is None else make_pipeline(source, corridor)
         label = f"sim {scene} seed {seed} profile {profile} scale {scale:g}"

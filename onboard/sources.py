@@ -478,7 +478,8 @@ class SimTruth:
     of the span it is beside; heading_error_deg: body +x (horizontal) against
     the horizontal perpendicular facing the line, signed, degrees (0: the
     UAV faces the line squarely); chainage_m / offset_m: the UAV in line
-    coordinates (offset + right of the line)."""
+    coordinates (offset + right of the line); min_distance_m: 3D distance
+    to the nearest true conductor or earth wire (any circuit, seen or not)."""
 
     frame_ts_ns: int
     position_world: np.ndarray
@@ -486,6 +487,21 @@ class SimTruth:
     heading_error_deg: float
     chainage_m: float
     offset_m: float
+    min_distance_m: float = math.nan
+
+
+def _nearest_conductor_m(world, p, s_m: float, reach_m: float = 100.0, step_m: float = 0.25) -> float:
+    """3D distance (m) from world point p to the nearest true wire within
+    reach_m of chainage s_m."""
+    best = math.inf
+    for c in world.conductors:
+        t0 = c.span.tower_from.s_m
+        lo, hi = max(0.0, s_m - reach_m - t0), min(c.span.length_m, s_m + reach_m - t0)
+        if hi <= lo:
+            continue
+        q = world.conductor_points(c, np.arange(lo, hi + step_m, step_m).clip(max=hi))
+        best = min(best, float(np.min(np.linalg.norm(q - p, axis=1))))
+    return best
 
 
 class SimSource(Source):
@@ -569,7 +585,7 @@ class SimSource(Source):
         facing = -math.copysign(1.0, n) * np.asarray(world.r)      # horizontal, towards the line
         h = np.asarray(sim.R_world_body)[:2, 0]
         err = math.degrees(math.atan2(facing[0] * h[1] - facing[1] * h[0], float(facing @ h)))
-        return SimTruth(int(frame_ts_ns), p.copy(), standoff, err, s, n)
+        return SimTruth(int(frame_ts_ns), p.copy(), standoff, err, s, n, _nearest_conductor_m(world, p, s))
 
     def _events(self, poses: _HoverPoses) -> Iterator[PairFrame]:
         lat, lon, alt, _ = self.sim.pose_geodetic()

@@ -31,8 +31,9 @@ class TruthPerception:
     ``reach_m`` of the UAV's chainage (in the corridor's world frame), or
     none while ``blind`` says so (lines lost)."""
 
-    def __init__(self, source, corridor, reach_m=25.0, blind=lambda k: False):
+    def __init__(self, source, corridor, reach_m=25.0, blind=lambda k: False, sees=lambda c: True):
         self.source, self.corridor, self.reach_m, self.blind = source, corridor, reach_m, blind
+        self.sees = sees                     # which true conductors are "reconstructed"
         self.calls = 0
 
     def perceive(self, fs):
@@ -41,8 +42,9 @@ class TruthPerception:
         s_uav = float(world.xy_to_line(*self.source.sim.position_world[:2])[0])
         pts = []
         if not self.blind(k):
-            for _, p in world.conductor_samples(step_m=1.0, s_range=(s_uav - self.reach_m, s_uav + self.reach_m)):
-                pts.append(p)
+            for c, p in world.conductor_samples(step_m=1.0, s_range=(s_uav - self.reach_m, s_uav + self.reach_m)):
+                if self.sees(c):
+                    pts.append(p)
         pw = np.vstack(pts) if pts else np.empty((0, 3))
         if len(pw):
             lat, lon, h = world.world_to_geodetic(pw)
@@ -56,10 +58,8 @@ class TruthPerception:
 
 
 def test_closed_loop_follows_the_line_at_the_planned_standoff(tmp_path, monkeypatch):
-    # The 2 m-tolerant plan lies well away from the sim's start, so the loop must move there.
-    import clearance_engine.onboard.run as onboard_run
-
-    monkeypatch.setattr(onboard_run, "SIM_PLAN_TOLERANCE_M", 2.0)
+    # Without the detection range (truth perception) the 2 m-tolerant plan lies
+    # well away from the sim's start, so the loop must move there.
     made = {}
 
     def make(source, corridor):
@@ -67,7 +67,7 @@ def test_closed_loop_follows_the_line_at_the_planned_standoff(tmp_path, monkeypa
         made["source"] = source
         return made["p"]
 
-    s = run_sim(tmp_path / "f.db", scale=0.1, keyframes=4, make_pipeline=make)
+    s = run_sim(tmp_path / "f.db", scale=0.1, keyframes=4, make_pipeline=make, min_line_width_px=None)
     assert s.frame_sets_read == s.judged == 4 and s.guided
     assert s.commands_sent == 4 and s.guidance_status == {"ok": 4}
     target = s.standoff_target_m
@@ -99,7 +99,7 @@ def test_closed_loop_holds_when_lines_are_lost(tmp_path):
     def make(source, corridor):
         return TruthPerception(source, corridor, blind=lambda k: k >= 2)
 
-    s = run_sim(tmp_path / "f.db", scale=0.1, keyframes=5, make_pipeline=make)
+    s = run_sim(tmp_path / "f.db", scale=0.1, keyframes=5, make_pipeline=make, min_line_width_px=None)
     status = [k["guidance"] for k in s.keyframes]
     assert status[:2] == ["ok", "ok"]
     assert "coasting" in status[2:] and status[-1] == "hold"
@@ -114,10 +114,36 @@ def test_closed_loop_never_commands_before_lines_are_seen(tmp_path):
     def make(source, corridor):
         return TruthPerception(source, corridor, blind=lambda k: True)
 
-    s = run_sim(tmp_path / "f.db", scale=0.1, keyframes=2, make_pipeline=make)
+    s = run_sim(tmp_path / "f.db", scale=0.1, keyframes=2, make_pipeline=make, min_line_width_px=None)
     assert s.commands_sent == 0 and s.guidance_status == {"none": 2}
     ch = [k["chainage_m"] for k in s.keyframes]
     assert max(ch) - min(ch) < 0.5        # held where it started
+
+
+def _far_circuit_only(tmp_path, name):
+    def make(source, corridor):
+        side = source.sim.world.flight_side
+        return TruthPerception(source, corridor, sees=lambda c: c.offset_m * side < 0)
+    return run_sim(tmp_path / name, profile="published", scale=0.1, keyframes=4, make_pipeline=make)
+
+
+def test_design_keepout_holds_the_distance_from_a_circuit_perception_missed(tmp_path, monkeypatch):
+    # Only the far circuit is "reconstructed": the guidance keeps its standoff
+    # from that one and would close on the near circuit; the keep-out does not let it.
+    s = _far_circuit_only(tmp_path, "k.db")
+    min_distance = s.guidance["keepout"]["min_distance_m"]
+    assert min_distance >= 20.0 and s.keepout_status.get("pushed", 0) >= 1
+    assert s.true_min_distance_m >= min_distance - 0.5, s.true_min_distance_m
+    assert all(k["keepout"]["distance_m"] >= min_distance - 1e-3 for k in s.keyframes if "keepout" in k)
+    # the same loop without the keep-out closes in: the test can tell the difference
+    import clearance_engine.onboard.run as onboard_run
+
+    from clearance_engine.keepout import KeepoutDecision
+
+    monkeypatch.setattr(onboard_run.DesignKeepout, "enforce",
+                        lambda self, p, u, h=None: KeepoutDecision(p, "clear", math.nan, 0.0, None, None))
+    bare = _far_circuit_only(tmp_path, "bare.db")
+    assert bare.true_min_distance_m < min_distance - 3.0, bare.true_min_distance_m
 
 
 def test_sim_source_holds_without_a_command():
@@ -163,7 +189,8 @@ def stub_segmenter():
 def test_cli_sim_runs_the_real_chain(tmp_path, stub_segmenter):
     db = tmp_path / "findings.db"
     res = CliRunner().invoke(main, ["onboard", "run", "--source", "sim", "--scene", "farmland", "--profile",
-                                    "survey", "--keyframes", "3", "--scale", "0.25", "--db", str(db), "--json"])
+                                    "survey", "--keyframes", "3", "--scale", "0.25", "--min-line-px", "0",
+                                    "--db", str(db), "--json"])
     assert res.exit_code == 0, res.output
     d = json.loads(res.stdout)
     assert d["guided"] and d["frame_sets_read"] == 3

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clearance_engine.onboard.pipeline import _reconstruct, cell_medians
+from clearance_engine.onboard.pipeline import _reconstruct, cell_medians, reconstruct_lines
 from clearance_engine.plugins.line_3d import CatenaryFit, LineReconstruction
 
 
@@ -47,6 +47,41 @@ def test_conductor_points_are_sampled_on_the_fitted_curve():
     assert len(pts) == 41 and set(ids.tolist()) == {0}
     np.testing.assert_allclose(pts[:, 2], 30.0)          # on the fit, not the raw rows at 33 m
     np.testing.assert_allclose(np.diff(pts[:, 0]), 0.5)
+
+
+class _PicksyFake(_Fake):
+    """Finds the line only from the profile image it accepts (records what it got)."""
+
+    def __init__(self, accepts):
+        self.accepts, self.seen = accepts, []
+
+    def reconstruct_lines(self, cl_l, cl_r, calibration, prof_l, prof_r, up):
+        self.seen.append(prof_l)
+        if prof_l is self.accepts:
+            return super().reconstruct_lines()
+        return LineReconstruction(np.empty((0, 3)), np.empty(0, np.int64), np.empty(0), np.empty((0, 2)),
+                                  np.empty(0), np.empty(0), ())
+
+
+def test_lines_fall_back_to_the_detector_band_only_when_the_profile_gives_none():
+    cl = np.zeros((8, 8), bool)
+    cl[4, :] = True
+    dog, band = np.zeros((8, 8), np.float32), np.ones((8, 8), np.float32)
+    # the profile works: the band is never tried
+    fake = _PicksyFake(accepts=dog)
+    pts, ids, keep = reconstruct_lines(fake, None, None, (cl, cl), (dog, dog), (band, band), 0.5, 8)
+    assert keep.all() and len(pts) == 41 and len(fake.seen) == 1
+    # a two-peaked bundle profile gives no line: the band does
+    fake = _PicksyFake(accepts=band)
+    pts, ids, keep = reconstruct_lines(fake, None, None, (cl, cl), (dog, dog), (band, band), 0.5, 8)
+    assert keep.all() and len(pts) == 41 and [x is band for x in fake.seen] == [False, True]
+    # too few points from both: nothing kept
+    pts, ids, keep = reconstruct_lines(fake, None, None, (cl, cl), (dog, dog), (band, band), 0.5, 100)
+    assert not keep.any()
+    # no centreline in one image: nothing to fall back to
+    fake = _PicksyFake(accepts=band)
+    reconstruct_lines(fake, None, None, (cl, np.zeros_like(cl)), (dog, dog), (band, band), 0.5, 8)
+    assert len(fake.seen) == 1
 
 
 def test_cross_profile_peaks_on_the_line_not_on_the_drawn_band():

@@ -256,11 +256,15 @@ def test_cli_plan_json_and_exit_status(repo_root):
     corridor = str(repo_root / FLIGHTS / "farmland-survey-s0" / "corridor.yaml")
     runner = CliRunner()
     ok = runner.invoke(_main(), ["plan", "--rig", rig, "--voltage", "220", "--corridor", corridor,
-                                 "--standoff-range", "10", "50", "--height-range", "0", "45", "--json"])
+                                 "--standoff-range", "10", "50", "--height-range", "0", "45", "--json",
+                                 "--min-line-px", "0"])
     assert ok.exit_code == 0, ok.output
     out = json.loads(ok.output)
     assert out["feasible"] and out["table"].startswith("gb50545/rs2022-220kv@220kV")   # from the corridor
     assert out["profile"]["tolerance_m"] >= 2.0 and out["required_depth_m"] == DEPTH_M
+    # the fixture's small cameras resolve a 26.8 mm conductor only a few metres away
+    far = runner.invoke(_main(), ["plan", "--rig", rig, "--voltage", "220", "--corridor", corridor])
+    assert far.exit_code == 1 and "beyond the detection range" in far.output and "detect:" in far.output
     pub = str(repo_root / FLIGHTS / "farmland-published-s0" / "rig.yaml")
     cannot = runner.invoke(_main(), ["plan", "--rig", pub, "--rules", "gb50545", "--voltage", "220",
                                      "--at", "23.4", "4.5"])
@@ -270,3 +274,26 @@ def test_cli_plan_json_and_exit_status(repo_root):
     assert bad.exit_code == 2 and "error:" in bad.output
     missing = runner.invoke(_main(), ["plan", "--rig", pub, "--voltage", "220"])
     assert missing.exit_code == 2 and "--rules" in missing.output
+
+
+def test_detection_range_limits_the_slant_range_to_the_conductors(ruleset, sections):
+    from clearance_engine.fixtures import sim as simlib
+
+    rig = simlib.build_rig(simlib.rig_spec("survey"))          # full resolution: 16 mm, 3.75 um pixels
+    reach = plan.detection_range_m(rig, 1, 0.0268, 3.5)
+    f_px = rig.pair(1)[0].intrinsics[0]
+    assert reach == pytest.approx(f_px * 0.0268 / 3.5) and 30.0 < reach < 35.0
+    sec = sections["survey"]
+    free = plan.plan_profile(rig, ruleset, section=sec, params=plan.PlanParams(tolerance_m=2.0))
+    assert free.feasible and free.point.slant_range_m > reach     # +-2 m only far from the line
+    capped = plan.plan_profile(rig, ruleset, section=sec,
+                               params=plan.PlanParams(tolerance_m=2.0, max_range_m=reach))
+    assert not capped.feasible and "tolerance" in capped.reason
+    tight = plan.plan_profile(rig, ruleset, section=sec,
+                              params=plan.PlanParams(tolerance_m=0.5, max_range_m=reach))
+    assert tight.feasible and tight.point.slant_range_m <= reach
+    at = plan.evaluate_profile(rig, ruleset, free.point.standoff_m, free.point.height_m, section=sec,
+                               params=plan.PlanParams(max_range_m=reach))
+    assert not at.feasible and "beyond the detection range" in at.reason
+    with pytest.raises(plan.PlanError):
+        plan.PlanParams(max_range_m=0.0)

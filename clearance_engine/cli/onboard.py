@@ -61,12 +61,15 @@ EXIT_INTERRUPTED = 130        # 128 + SIGINT, the shell's convention for Ctrl-C
 @click.option("--backward", is_flag=True, help="sim: fly the span from its to tower towards its from tower.")
 @click.option("--link", "link_name", default=None, help="sim: flight link backend (default: log).")
 @click.option("--guidance", "guidance_name", default=None, help="sim: guidance backend (default: geometric).")
+@click.option("--min-line-px", "min_line_width_px", type=click.FloatRange(min=0), default=3.5, show_default=True,
+              help="sim, survey: keep the conductors at least this wide in the lower images "
+                   "(the detection range); 0: no range limit.")
 @click.option("--json", "as_json", is_flag=True, help="Print the run summary as JSON (no status line).")
 @click.option("-q", "--quiet", is_flag=True, help="No live status line.")
 @click.pass_context
 def run(ctx, source, db_path, corridor_path, standard, voltage_kv, rule_profile, line_pairs, confirm_frames,
         paced, speed, loops, queue_size, scene, seed, profile, keyframes, scale, dt_s, backward, link_name,
-        guidance_name, as_json, quiet):
+        guidance_name, min_line_width_px, as_json, quiet):
     """Perceive, judge, track and store every frame set of a source.
 
     A recorded flight is replayed as fast as possible (every frame set) or
@@ -88,7 +91,7 @@ def run(ctx, source, db_path, corridor_path, standard, voltage_kv, rule_profile,
         summary = run_sim(db_path, scene=scene, seed=seed, profile=profile, keyframes=keyframes, scale=scale,
                           dt_s=dt_s, direction=-1.0 if backward else 1.0, config=config,
                           confirm_frames=confirm_frames, link_name=link_name, guidance_name=guidance_name,
-                          status=status)
+                          status=status, min_line_width_px=min_line_width_px or None)
     else:
         if not Path(source).is_dir():
             raise click.BadParameter(f"'{source}': not a flight folder (or 'sim')", param_hint="--source")
@@ -120,6 +123,9 @@ def _print_summary(summary) -> None:
         s, h = summary.standoff_m, summary.heading_error_deg
         click.echo(f"guidance   {summary.commands_sent} commands; "
                    + ", ".join(f"{k} {v}" for k, v in summary.guidance_status.items()))
+        if summary.keepout_status:
+            click.echo("keep-out   " + ", ".join(f"{k} {v}" for k, v in summary.keepout_status.items())
+                       + " (design conductors)")
         if s:
             click.echo(f"standoff   median {s['median']:.2f} m (target {summary.standoff_target_m:g} m), "
                        f"min {s['min']:.2f} m, max {s['max']:.2f} m")

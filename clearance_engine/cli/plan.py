@@ -6,6 +6,7 @@ observes the column), 1 when it cannot, 2 for a user error.
 from __future__ import annotations
 
 import json
+import math
 
 import click
 
@@ -65,12 +66,18 @@ def _fmt_point(p: lib.ProfilePoint) -> list[str]:
 @click.option("--lines-pair", "lines_pair", type=int, default=None,
               help="Pair that reconstructs the conductors (default: --pair, as in the survey profile; "
                    "0 for the published configuration, lines from the upper pair).")
+@click.option("--max-range", "max_range_m", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Farthest slant range (m) from the UAV to the lowest conductor at which the conductors "
+                   "are detected (default: from --corridor's thickest conductor and --min-line-px; "
+                   "without a corridor, no limit).")
+@click.option("--min-line-px", "min_line_width_px", type=click.FloatRange(min=0), default=lib.MIN_LINE_WIDTH_PX,
+              show_default=True, help="Narrowest detectable conductor image, px (with --corridor); 0: no limit.")
 @click.option("--at", "at", type=float, nargs=2, default=None, metavar="STANDOFF HEIGHT",
               help="Evaluate this geometry instead of searching (m, m).")
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 def command(rig_path, standard, rule_profile, voltage_kv, altitude_m, area, corridor_path, span_id,
             side, min_distance_m, tolerance_m, min_coverage_m, grid_m, standoff_range_m,
-            height_range_m, edge_margin_px, pair, lines_pair, at, as_json):
+            height_range_m, edge_margin_px, pair, lines_pair, max_range_m, min_line_width_px, at, as_json):
     """Standoff, height and heading at which the rig observes the clearance band.
 
     From the rig's calibration alone: where the observing pair sees the
@@ -84,6 +91,11 @@ def command(rig_path, standard, rule_profile, voltage_kv, altitude_m, area, corr
         from .. import corridor as corridor_lib
         cor = corridor_lib.load_corridor(corridor_path, voltage_kv=voltage_kv)
         section = lib.section_from_corridor(cor, span_id, side)
+        if max_range_m is None and min_line_width_px > 0:
+            sid = span_id or cor.spans[0].id
+            diameter = max(c.diameter_m for c in cor.conductors if c.span_id == sid)
+            max_range_m = lib.detection_range_m(rig, lines_pair if lines_pair is not None else pair,
+                                                diameter, min_line_width_px)
         if standard is None:
             standard, rule_profile = cor.standard, rule_profile or cor.profile
     if standard is None:
@@ -92,7 +104,8 @@ def command(rig_path, standard, rule_profile, voltage_kv, altitude_m, area, corr
     params = lib.PlanParams(min_distance_m=min_distance_m, tolerance_m=tolerance_m,
                             min_coverage_m=min_coverage_m, grid_m=grid_m,
                             standoff_range_m=tuple(standoff_range_m), height_range_m=tuple(height_range_m),
-                            edge_margin_px=edge_margin_px, pair=pair, lines_pair=lines_pair)
+                            edge_margin_px=edge_margin_px, pair=pair, lines_pair=lines_pair,
+                            max_range_m=math.inf if max_range_m is None else max_range_m)
     if at:
         result = lib.evaluate_profile(rig, ruleset, at[0], at[1], section=section, area=area, params=params)
     else:
@@ -107,6 +120,8 @@ def command(rig_path, standard, rule_profile, voltage_kv, altitude_m, area, corr
         click.echo(f"table:     {ruleset.id}; column to observe: {result.required_depth_m:g} m "
                    f"below the lowest conductor")
         click.echo(f"keep:      >= {result.min_distance_m:g} m from every conductor ({result.conductors})")
+        if params.max_range_m < math.inf:
+            click.echo(f"detect:    the lowest conductor within {params.max_range_m:.1f} m (slant range)")
         click.echo(f"heading:   body +x {result.heading_from_normal_deg + 0.0:+.1f} deg (clockwise) from the "
                    f"direction to the line; perpendicular to the line")
         if result.point is not None:
