@@ -13,6 +13,7 @@ import numpy as np
 
 from .arrays import check_shape
 from .judge import JudgeParams, judge_frame
+from .partial import PartialObstacle, PartialParams, find_partial_obstacles
 from .records import FrameJudgement, Track
 from .tracker import SpanTracker
 
@@ -22,6 +23,7 @@ class FrameResult:
     judgement: FrameJudgement
     touched_tracks: list[Track]
     newly_confirmed: list[Track]
+    partial: list[PartialObstacle] = field(default_factory=list)   # seen only in part
 
 
 @dataclass
@@ -41,10 +43,12 @@ class Engine:
     hook: object | None = None
     tracker: SpanTracker = field(default_factory=SpanTracker)
     judge_params: JudgeParams = field(default_factory=JudgeParams)
+    partial_params: PartialParams = field(default_factory=PartialParams)
 
     def process(self, frame_ts: int, conductor_points_world, ground_points_world, ground_labels,
                 observed_depth_m=None, conductor_id=None,
-                column_reaches_surface=None) -> FrameResult:
+                column_reaches_surface=None, ground_view=None, ray_ends_world=None,
+                ray_labels=None) -> FrameResult:
         """Judge one frame set, update the tracks, commit it, call observers.
 
         conductor_points_world: (N, 3) float64, world frame.
@@ -53,6 +57,11 @@ class Engine:
         observed_depth_m:       (N,) float64, column depth observed without a gap.
         conductor_id:           (N,) object or None.
         column_reaches_surface: (N,) bool or None, see judge.judge_frame.
+        ground_view:            partial.GroundView of the ground pair, or None:
+                                with it, obstacles seen only in part (top outside
+                                the view) beside the columns become suspected tracks.
+        ray_ends_world / ray_labels: (K, 3) / (K,) every matched ground point
+                                and its class (default: the ground points).
         """
         cond = check_shape(conductor_points_world, ["N", 3], "conductor_points_world")
         where = self.corridor.locate(cond)
@@ -63,7 +72,16 @@ class Engine:
             area=self.corridor.area_of(where.span_id), params=self.judge_params,
             column_reaches_surface=column_reaches_surface,
         )
-        update = self.tracker.update(judgement)
+        partial = []
+        if ground_view is not None:
+            ends = ground_points_world if ray_ends_world is None else ray_ends_world
+            labels = ground_labels if ray_ends_world is None else ray_labels
+            partial = find_partial_obstacles(
+                judgement, ground_view, ends, labels, self.ruleset,
+                area=self.corridor.area_of(where.span_id),
+                column_radius_m=self.judge_params.support_radius_m,
+                ground_points_world=ground_points_world, params=self.partial_params)
+        update = self.tracker.update(judgement, partial) if partial else self.tracker.update(judgement)
         touched = _unique_tracks(update.new + update.updated)
         if self.store is not None:
             self.store.write_frame(self.run_id, judgement, touched)
@@ -71,7 +89,7 @@ class Engine:
             self.hook.clearance_on_frame_judged(judgement=judgement, frame_ts=int(frame_ts))
             for track in update.newly_confirmed:
                 self.hook.clearance_on_violation_confirmed(track=track)
-        return FrameResult(judgement, touched, list(update.newly_confirmed))
+        return FrameResult(judgement, touched, list(update.newly_confirmed), partial)
 
     def record_degraded(self, frame_ts: int, reason: str) -> None:
         """A frame set that cannot be judged: stored with its reason, the run goes on."""

@@ -39,6 +39,11 @@ VIOLATION_PROPERTIES = (
     "first_ts", "last_ts", "frames", "status", "review", "rules",
     # additions
     "run_id", "review_note",
+    # an obstacle seen only in part (min_clearance_m null, status suspected):
+    # why it is suspected ("top outside the view"; null for a measured
+    # track), the seen part's top height (ellipsoidal), its plan distance to
+    # the conductor
+    "suspected_reason", "seen_top_alt_m", "plan_distance_m",
 )
 COORDINATE_COLUMNS = ("longitude", "latitude", "height_m")
 
@@ -128,6 +133,12 @@ def violation_records(store: FindingsStore, judgement_set: int | None = None,
             "run_id": int(t["run_id"]),
             "review_note": t["review_note"],
         }
+        ev = t.get("evidence")
+        props.update({
+            "suspected_reason": None if ev is None else ev.get("reason"),
+            "seen_top_alt_m": None if ev is None else _num(ev.get("seen_top_alt_m")),
+            "plan_distance_m": None if ev is None else _num(ev.get("plan_distance_m")),
+        })
         yield props, _position(t["lon"], t["lat"], t["h"])
 
 
@@ -276,7 +287,8 @@ KML_ALTITUDE_NOTE = (
 _KML_INT_FIELDS = {"frames", "measurement_id", "run_id"}
 _KML_STRING_INTS = {"frame_ts", "first_ts", "last_ts"}
 _KML_DOUBLE_FIELDS = {"chainage_m", "clearance_m", "ground_alt_m", "threshold_m", "observed_depth_m",
-                      "design_clearance_m", "margin_m", "min_clearance_m", "height_m"}
+                      "design_clearance_m", "margin_m", "min_clearance_m", "height_m",
+                      "seen_top_alt_m", "plan_distance_m"}
 
 
 def _kml_type(name: str) -> str:

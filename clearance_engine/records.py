@@ -73,7 +73,9 @@ class Track:
     """One obstacle under the line breaking a rule, followed across frames.
 
     Tracks never cross spans. ``min_clearance_m`` is NaN for an obstacle seen
-    only in part (its top was not observed).
+    only in part (its top was not observed); such a track carries its
+    ``evidence`` (partial.PartialObstacle.evidence: why it is suspected, the
+    seen part's top, its plan distance) and stays suspected.
     """
 
     id: str
@@ -90,3 +92,9 @@ class Track:
     frames: int
     status: str = SUSPECTED
     frame_ts_seen: list[int] = field(default_factory=list)
+    evidence: dict | None = None  # obstacles seen only in part, else None
+
+    @property
+    def seen_in_part(self) -> bool:
+        """Its top was never observed: a suspected violation from partial evidence."""
+        return self.evidence is not None

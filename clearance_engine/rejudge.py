@@ -195,8 +195,33 @@ def rejudge(store: FindingsStore, ruleset: RuleSet, *, base_set: int | None = No
         n_tracks += len(tracks)
         if tracks:
             store.write_tracks(jset, run_id, tracks)
+    _carry_partial_tracks(store, ruleset, base, jset, rows, areas)
 
     return diff_sets(store, base, jset)
+
+
+def _carry_partial_tracks(store: FindingsStore, ruleset: RuleSet, base: int, jset: int, rows, areas) -> None:
+    """Obstacles seen only in part have no measurement to re-judge: their
+    tracks are carried into the new set with the new table's reach of their
+    class (the widest over the span's areas); a class the new table has no
+    rule for is dropped."""
+    from .partial import rule_reach
+
+    span_areas: dict = {}
+    for r, a in zip(rows, areas):
+        span_areas.setdefault(r["span_id"], set()).add(a)
+    for run_id in sorted({int(r["run_id"]) for r in rows}):
+        keep = []
+        for t in store.load_tracks(run_id, base):
+            if not t.seen_in_part:
+                continue
+            names = sorted(span_areas.get(t.span_id) or {DEFAULT_AREA})
+            reach = rule_reach(ruleset, [t.ground_class], names)
+            if np.isfinite(reach).any():
+                t.threshold_m = float(np.nanmax(reach))
+                keep.append(t)
+        if keep:
+            store.write_tracks(jset, run_id, keep)
 
 
 def diff_sets(store: FindingsStore, base_set: int, judgement_set: int) -> RejudgeResult:

@@ -214,7 +214,13 @@ ALTER TABLE runs ADD COLUMN ended_at TEXT;
 ALTER TABLE runs ADD COLUMN end_reason TEXT;
 """
 
-MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3)
+# v4: the evidence of a violation track seen only in part (JSON; NULL for a
+# measured one): why it is suspected, the seen top, its plan distance.
+_V4 = """
+ALTER TABLE tracks ADD COLUMN evidence_json TEXT;
+"""
+
+MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3, _V4)
 SCHEMA_VERSION = len(MIGRATIONS)
 
 
@@ -487,12 +493,13 @@ class FindingsStore:
                          _real(t.threshold_m), _real(t.min_clearance_m), _real(t.chainage_m),
                          *_reals(p), *_reals(g), _real(t.chainage_lo_m), _real(t.chainage_hi_m),
                          int(t.first_ts), int(t.last_ts), int(t.frames), t.status,
-                         json.dumps([int(x) for x in t.frame_ts_seen])))
+                         json.dumps([int(x) for x in t.frame_ts_seen]),
+                         _evidence_json(getattr(t, "evidence", None), t.id)))
         db.executemany(
             "INSERT INTO tracks (judgement_set, run_id, track_id, span_id, ground_class, threshold_m, "
             "min_clearance_m, chainage_m, x, y, z, lon, lat, h, chainage_lo_m, chainage_hi_m, "
-            "first_ts, last_ts, frames, status, frame_ts_seen) "
-            "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) "
+            "first_ts, last_ts, frames, status, frame_ts_seen, evidence_json) "
+            "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) "
             "ON CONFLICT (judgement_set, run_id, track_id) DO UPDATE SET "
             "span_id = excluded.span_id, ground_class = excluded.ground_class, "
             "threshold_m = excluded.threshold_m, min_clearance_m = excluded.min_clearance_m, "
@@ -500,7 +507,8 @@ class FindingsStore:
             "lon = excluded.lon, lat = excluded.lat, h = excluded.h, "
             "chainage_lo_m = excluded.chainage_lo_m, chainage_hi_m = excluded.chainage_hi_m, "
             "first_ts = excluded.first_ts, last_ts = excluded.last_ts, frames = excluded.frames, "
-            "status = excluded.status, frame_ts_seen = excluded.frame_ts_seen", rows)
+            "status = excluded.status, frame_ts_seen = excluded.frame_ts_seen, "
+            "evidence_json = excluded.evidence_json", rows)
 
     def frames(self, run_id: int) -> list[dict]:
         """Frames of a run by frame_ts: frame_ts, n_points, degraded_reason, written_at."""
@@ -607,7 +615,8 @@ class FindingsStore:
         Each dict has the records.Track fields (id, span_id, ground_class,
         threshold_m, min_clearance_m, chainage_m, point_world (3,) float64
         world m, chainage_lo_m, chainage_hi_m, first_ts, last_ts, frames,
-        status, frame_ts_seen) plus run_id, lon, lat, h, judgement_set,
+        status, frame_ts_seen, evidence: dict or None, see records.Track)
+        plus run_id, lon, lat, h, judgement_set,
         rules_id, review, review_note. Missing floats are NaN.
         """
         jset = self._resolve_set(judgement_set)
@@ -626,6 +635,8 @@ class FindingsStore:
             d["id"] = d.pop("track_id")
             d["point_world"] = np.array([d.pop("x"), d.pop("y"), d.pop("z")], dtype=np.float64)
             d["frame_ts_seen"] = json.loads(d["frame_ts_seen"])
+            ev = d.pop("evidence_json", None)
+            d["evidence"] = None if ev is None else json.loads(ev)
             out.append(_with_review(d, reviews.get(d["id"])))
         return out
 
@@ -824,6 +835,16 @@ def _real(value) -> float | None:
 
 def _reals(values) -> list[float | None]:
     return [_real(v) for v in values]
+
+
+def _evidence_json(evidence, track_id) -> str | None:
+    """A track's partial evidence as JSON text (None for a measured track)."""
+    if evidence is None:
+        return None
+    try:
+        return json.dumps(evidence, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise StoreError(f"track {track_id}: evidence is not JSON-serialisable: {exc}") from None
 
 
 def _floats(row: dict) -> dict:

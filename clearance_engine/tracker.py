@@ -13,6 +13,12 @@ Measurements without a chainage (NaN, typically outside every span) are
 grouped by horizontal distance in the world frame instead (single linkage
 within ``gap_m``) and associated by their bounding boxes; such tracks carry
 NaN chainages.
+
+Obstacles seen only in part (partial.PartialObstacle: the top outside the
+view) are tracked the same way but apart: they join only tracks of obstacles
+seen in part, a measured violation never joins theirs, and such a track is
+never confirmed (its clearance was never measured); it keeps the evidence of
+its closest approach.
 """
 from __future__ import annotations
 
@@ -49,6 +55,8 @@ class _Obstacle:
     threshold_m: float
     chainage_m: float
     point_world: np.ndarray   # (3,)
+    evidence: dict | None = None      # seen only in part
+    approach_m: float = math.nan
 
 
 class SpanTracker:
@@ -93,9 +101,11 @@ class SpanTracker:
                 n = 0
             self._counters[key] = max(self._counters.get(key, 0), n)
 
-    def update(self, judgement: FrameJudgement) -> TrackerUpdate:
+    def update(self, judgement: FrameJudgement, partial=()) -> TrackerUpdate:
         """Fold one frame's violations into the tracks.
 
+        partial: the frame's obstacles seen only in part
+        (partial.PartialObstacle), tracked as suspected.
         A frame whose ``frame_ts`` was already folded in changes nothing
         (idempotent) and returns an empty update.
         """
@@ -103,7 +113,7 @@ class SpanTracker:
         if ts in self._frames_seen:
             return TrackerUpdate()
         self._frames_seen.add(ts)
-        obstacles = self._obstacles(judgement)
+        obstacles = self._obstacles(judgement) + [_from_partial(p) for p in partial]
         # Match against the tracks as they stood before this frame, so the
         # result does not depend on the order of the frame's obstacles.
         before = list(self._tracks)
@@ -122,6 +132,8 @@ class SpanTracker:
                     upd_ids.add(track.id)
                     out.updated.append(track)
         for track in out.new + out.updated:
+            if track.seen_in_part:          # never confirmed from partial evidence
+                continue
             if track.status != CONFIRMED and track.frames >= self.confirm_frames:
                 track.status = CONFIRMED
                 out.newly_confirmed.append(track)
@@ -179,6 +191,8 @@ class SpanTracker:
         for t in tracks:
             if t.span_id != ob.span_id or t.ground_class != ob.ground_class:
                 continue
+            if t.seen_in_part != (ob.evidence is not None):
+                continue
             lo, hi, box = extents[t.id]
             if ob.box is None:
                 if not (math.isfinite(lo) and math.isfinite(hi)):
@@ -203,7 +217,8 @@ class SpanTracker:
                       ground_class=ob.ground_class, threshold_m=ob.threshold_m,
                       min_clearance_m=ob.min_clearance_m, chainage_m=ob.chainage_m,
                       point_world=ob.point_world, chainage_lo_m=ob.lo, chainage_hi_m=ob.hi,
-                      first_ts=ts, last_ts=ts, frames=1, status=SUSPECTED, frame_ts_seen=[ts])
+                      first_ts=ts, last_ts=ts, frames=1, status=SUSPECTED, frame_ts_seen=[ts],
+                      evidence=None if ob.evidence is None else dict(ob.evidence))
         if ob.box is not None:
             self._boxes[track.id] = ob.box.copy()
         self._tracks.append(track)
@@ -217,7 +232,15 @@ class SpanTracker:
             b = self._boxes[t.id]
             self._boxes[t.id] = np.array([min(b[0], ob.box[0]), min(b[1], ob.box[1]),
                                           max(b[2], ob.box[2]), max(b[3], ob.box[3])])
-        if math.isfinite(ob.min_clearance_m) and not (ob.min_clearance_m >= t.min_clearance_m):
+        if ob.evidence is not None and t.evidence is not None:
+            # Seen in part: keep the evidence of the closest approach.
+            best = t.evidence.get("approach_m")
+            if not (ob.approach_m >= (math.inf if best is None else best)):
+                t.evidence = dict(ob.evidence)
+                t.chainage_m = ob.chainage_m
+                t.point_world = ob.point_world
+                t.threshold_m = ob.threshold_m
+        elif math.isfinite(ob.min_clearance_m) and not (ob.min_clearance_m >= t.min_clearance_m):
             t.min_clearance_m = ob.min_clearance_m      # also replaces a NaN
             t.chainage_m = ob.chainage_m
             t.point_world = ob.point_world
@@ -227,6 +250,19 @@ class SpanTracker:
         if ts not in t.frame_ts_seen:       # several obstacles of one frame count once
             t.frame_ts_seen.append(ts)
             t.frames += 1
+
+
+def _from_partial(p) -> _Obstacle:
+    """A partial.PartialObstacle as an obstacle of the frame (no clearance)."""
+    lo, hi = float(p.chainage_lo_m), float(p.chainage_hi_m)
+    box = None
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        x, y = float(p.point_world[0]), float(p.point_world[1])
+        box = np.array([x, y, x, y])
+        lo = hi = math.nan
+    return _Obstacle(p.span_id, str(p.ground_class), lo, hi, box, math.nan, float(p.threshold_m),
+                     float(p.chainage_m), np.array(p.point_world, dtype=np.float64),
+                     evidence=p.evidence(), approach_m=float(p.approach_m))
 
 
 def _span_key(span) -> tuple[int, str]:

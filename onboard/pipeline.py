@@ -24,6 +24,7 @@ from clearance_engine import geometry as geom
 from clearance_engine.arrays import check_shape
 from clearance_engine.errors import ClearanceError
 from clearance_engine.observability import ColumnParams, observe_columns
+from clearance_engine.partial import GroundView
 from clearance_engine.pluginmanager import build_registry
 
 from .rectify import Rectifier, rectifiers
@@ -85,6 +86,10 @@ class Perceived:
     ground_points_world: (M, 3) float64; ground_labels: (M,) int64 class ids;
     observed_depth_m / column_reaches_surface: (N,) column observation;
     camera_world: (3,) ground-pair left camera centre; timings_s per stage.
+    ground_view: the ground pair's view (partial.GroundView) and
+    ray_ends_world (K, 3) / ray_labels (K,): every matched ground point
+    before the plan-cell reduction, for obstacles seen only in part (None
+    where a perception stand-in has none).
     """
 
     frame_ts: int
@@ -97,6 +102,9 @@ class Perceived:
     camera_world: np.ndarray
     timings_s: dict[str, float]
     lines_seen: int
+    ground_view: GroundView | None = None
+    ray_ends_world: np.ndarray | None = None
+    ray_labels: np.ndarray | None = None
 
 
 class Pipeline:
@@ -147,6 +155,12 @@ class Pipeline:
                                           lonlat[:, 1], lonlat[:, 0], lonlat[:, 2])
         body = geom.ned_to_body(pose.q_body_to_ned, ned)
         return geom.apply_transform(geom.invert_transform(self.rect[k].T_imu_rect), body)
+
+    def ground_view(self, k: int, pose, shape, camera_world) -> GroundView:
+        """Pair k's left rectified image (H, W) as a view pyramid in world."""
+        r = self.rect[k]
+        return GroundView.from_pinhole(camera_world, lambda p: self.rect_to_world(k, pose, p),
+                                       r.focal_px, r.cx_px, r.cy_px, shape)
 
     def _up_rect(self, k: int, pose) -> np.ndarray:
         up_body = geom.ned_to_body(pose.q_body_to_ned, np.array([[0.0, 0.0, -1.0]]))
@@ -229,7 +243,9 @@ class Pipeline:
             ground_labels=labels,
             observed_depth_m=obs.depth_m if obs is not None else np.zeros(0),
             column_reaches_surface=obs.reaches_surface if obs is not None else np.zeros(0, bool),
-            camera_world=camera, timings_s=t, lines_seen=lines_seen)
+            camera_world=camera, timings_s=t, lines_seen=lines_seen,
+            ground_view=self.ground_view(k, pose, lr.shape[:2], camera),
+            ray_ends_world=rays, ray_labels=g_cls[ok].astype(np.int64))
 
     def _ground(self, k, left, right, classes, roi):
         """Ground points (rectified camera frame) and classes, matched at ground_scale."""

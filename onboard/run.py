@@ -461,7 +461,9 @@ def _process(fs, t_read, pipeline, engine, summary, stage_times, totals, lines, 
             perceived.ground_points_world, perceived.ground_labels,
             observed_depth_m=perceived.observed_depth_m,
             conductor_id=perceived.conductor_id,
-            column_reaches_surface=perceived.column_reaches_surface)
+            column_reaches_surface=perceived.column_reaches_surface,
+            ground_view=perceived.ground_view, ray_ends_world=perceived.ray_ends_world,
+            ray_labels=perceived.ray_labels)
         perceived.timings_s["judge"] = time.perf_counter() - t0
         for s in STAGES:
             stage_times[s].append(perceived.timings_s.get(s, 0.0))

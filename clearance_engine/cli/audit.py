@@ -149,7 +149,9 @@ def list_cmd(ctx, db, statuses, all_, spans, classes, judgement_set, as_json, fa
             f"track {t['id']}  {t['status']}  {t['ground_class']}  span {_s(t['span_id'])} "
             f"@ {_m(t['chainage_m'])}  min clearance {_m(t['min_clearance_m'])} "
             f"< threshold {_m(t['threshold_m'])}  frames {t['frames']}  "
-            f"ts {t['first_ts']}..{t['last_ts']}  review {_s(t['review'])}")
+            f"ts {t['first_ts']}..{t['last_ts']}  review {_s(t['review'])}"
+            + (f"  seen in part: {t['suspected_reason']}, seen top {_m(t['seen_top_alt_m'])}, "
+               f"plan {_m(t['plan_distance_m'])}" if t.get("suspected_reason") else ""))
     for m in found["measurements"]:
         click.echo(
             f"measurement {m['measurement_id']}  {m['status']}  {_s(m['ground_class'])}  "
@@ -202,6 +204,8 @@ def show_cmd(db, target_id, kind, judgement_set, as_json):
                    f" .. {_m(t['chainage_hi_m'])})  min clearance {_m(t['min_clearance_m'])} < "
                    f"threshold {_m(t['threshold_m'])}  frames {t['frames']}")
         click.echo(f"  lon {t['lon']:.9f}  lat {t['lat']:.9f}  h {_m(t['h'])} (ellipsoidal)")
+        if t.get("evidence"):
+            click.echo("  seen only in part: " + ", ".join(f"{k} {v}" for k, v in t["evidence"].items()))
         click.echo("evidence frames:")
         for f in d["frames"]:
             click.echo(f"  frame {f['frame_ts']}  {f['time']}  violating measurements "
