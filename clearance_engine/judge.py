@@ -19,7 +19,12 @@ ground below
     cells whose centres lie within ``fill_radius_m``, as the published
     method averages the 5x5 neighbourhood of a depth pixel; its class is the
     class of the highest of those tops. Fewer than ``min_fill_cells``
-    non-empty cells: no surface (NaN height and clearance, class None).
+    non-empty cells: no surface (NaN height and clearance, class None). The
+    fill interpolates a hole, it does not extrapolate past the edge of what
+    was matched (the ground below a conductor point outside the lower
+    camera's view, say): the centroid of the non-empty cells must lie within
+    ``fill_max_offset`` x ``fill_radius_m`` of the point (0 for a ring of
+    cells all round, about 0.47 for a half ring), else no surface.
 
 status (t threshold, m margin of the class rule, c clearance, d observed depth)
     violation   c < t (a surface seen that close breaks the rule whatever else
@@ -79,6 +84,10 @@ class JudgeParams:
                         (2.5x the support radius: the 5x5 cell neighbourhood).
     min_support_points: direct support needs at least this many points.
     min_fill_cells:     fill needs at least this many non-empty cells.
+    fill_max_offset:    fill needs the non-empty cells' centroid within this
+                        share of fill_radius_m of the point (surrounded, not
+                        beside: measured on farmland s1, extrapolated fills
+                        read 3.1 m high); 1 disables.
     outlier_gap_m:      the highest supporting point is rejected as a lone
                         spike when it stands more than this above the second
                         highest (with >= 3 supporting points); inf disables.
@@ -92,6 +101,7 @@ class JudgeParams:
     fill_radius_m: float = 1.25
     min_support_points: int = 3
     min_fill_cells: int = 3
+    fill_max_offset: float = 0.3
     outlier_gap_m: float = 1.0
     cell_size_m: float | None = None
     require_column_to_surface: bool = True
@@ -103,6 +113,8 @@ class JudgeParams:
         if not (self.fill_radius_m >= self.support_radius_m and math.isfinite(self.fill_radius_m)):
             raise ClearanceError("JudgeParams.fill_radius_m must be finite and >= support_radius_m, "
                                  f"got {self.fill_radius_m}")
+        if not 0.0 <= self.fill_max_offset <= 1.0:
+            raise ClearanceError(f"JudgeParams.fill_max_offset must be in [0, 1], got {self.fill_max_offset}")
         if self.min_support_points < 1 or self.min_fill_cells < 1:
             raise ClearanceError("JudgeParams.min_support_points and min_fill_cells must be >= 1")
         if not 0 <= self.surface_match_m <= self.support_radius_m * 2:
@@ -333,6 +345,7 @@ def ground_below(cond: np.ndarray, ground: np.ndarray, labels: np.ndarray,
         within &= (qcx >= 0) & (qcx < nx) & (qcy >= 0) & (qcy < ny)
         qkey = (qcx * ny + qcy)[within]
         qn = np.broadcast_to(np.arange(len(need))[:, None], within.shape)[within]
+        qdx, qdy = ccx[within], ccy[within]
         cells = _CellIndex(ground, labels, gsel, gkey, ckey[need], reach_f + 1, nx * ny, ny)
         lo = cells.first_of(qkey)
         hi = cells.end_below(qkey, pz[need[qn]])
@@ -340,6 +353,9 @@ def ground_below(cond: np.ndarray, ground: np.ndarray, labels: np.ndarray,
         has = hi > lo
         qn, top = qn[has], hi[has] - 1
         ncell = np.bincount(qn, minlength=len(need))
+        # centroid of the non-empty cells relative to the point: a hole is surrounded
+        off = np.hypot(np.bincount(qn, weights=qdx[has], minlength=len(need)),
+                       np.bincount(qn, weights=qdy[has], minlength=len(need)))
         sumz = np.bincount(qn, weights=gz[top], minlength=len(need))
         # class of the highest neighbouring top: sort by (conductor, height)
         o = np.lexsort((gz[top], qn))
@@ -347,9 +363,9 @@ def ground_below(cond: np.ndarray, ground: np.ndarray, labels: np.ndarray,
         if o.size:
             last = np.flatnonzero(np.r_[qn[o][1:] != qn[o][:-1], True])
             best_l[qn[o][last]] = gl[top[o][last]]
-        ok = ncell >= params.min_fill_cells
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = sumz / ncell
+            ok = (ncell >= params.min_fill_cells) & (off / ncell <= params.fill_max_offset * params.fill_radius_m)
         alt[ci[need[ok]]] = mean[ok]
         cls[ci[need[ok]]] = best_l[ok]
     return alt, cls

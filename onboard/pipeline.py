@@ -51,10 +51,16 @@ class PipelineConfig:
     of noisy stereo points is mostly noise); line_mask_margin_px: detected
     conductor pixels of the ground pair, widened by this, are not matched as
     ground (the conductor itself would become the surface below it);
-    ground_options: constructor options of the ground reconstructor (the
-    default searches depths from 10 m: the UAV keeps 20 m from the
-    conductors, so no ground it judges is nearer, and a shorter disparity
-    range is both faster and less ambiguous)."""
+    ground_options: constructor options of the ground reconstructor, by
+    default the sgbm backend's (another backend needs its own): depths from
+    10 m (the UAV keeps 20 m from the conductors, so no ground it judges is
+    nearer, and a shorter disparity range is both faster and less
+    ambiguous); ``refine``: Lucas-Kanade sub-pixel refinement of the SGM map
+    (at half scale on the rendered survey flights it cuts the disparity
+    error MAD from 0.10-0.21 px to 0.04-0.05 px, i.e. the ground height
+    noise 3-5x); ``stride_px`` 3: every third pixel in x and y is
+    triangulated (a 0.25 m cell still holds about ten points, and the
+    refined neighbours are correlated over the refinement window anyway)."""
 
     line_pairs: tuple[int, ...] = (0, 1)
     ground_pair: int = 1
@@ -74,7 +80,8 @@ class PipelineConfig:
     line_plan_gate_m: float = 3.0
     pair_threads: int = 2
     line_vertical_gate_m: float = 15.0
-    ground_options: dict = field(default_factory=lambda: {"min_depth_m": 10.0})
+    ground_options: dict = field(default_factory=lambda: {"min_depth_m": 10.0, "refine": True,
+                                                          "stride_px": 3})
     column: ColumnParams = field(default_factory=ColumnParams)
 
 
@@ -274,24 +281,21 @@ class Pipeline:
         tops = cond_world[::step]
         drops = np.arange(0.0, self.config.roi_drop_m + 1e-9, 0.5)
         column = (tops[:, None, :] - drops[None, :, None] * np.array([0.0, 0.0, 1.0])).reshape(-1, 3)
-        rect = self.world_to_rect(k, pose, column)
+        rect = self.world_to_rect(k, pose, column).reshape(len(tops), len(drops), 3)
         r = self.rect[k]
-        front = rect[:, 2] > 0.5
-        u = r.focal_px * rect[front, 0] / rect[front, 2] + r.cx_px
-        v = r.focal_px * rect[front, 1] / rect[front, 2] + r.cy_px
-        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        hw = self.config.roi_half_width_px
-        # Mark each row's span of plumb-line columns, widened by the band half width.
-        ui, vi = np.round(u[inside]).astype(int), np.round(v[inside]).astype(int)
-        for dv in range(-2, 3):
-            rows = np.clip(vi + dv, 0, h - 1)
-            lo = np.clip(ui - hw, 0, w - 1)
-            hi = np.clip(ui + hw, 0, w - 1)
-            diff = np.zeros((h, w + 1), dtype=np.int32)
-            np.add.at(diff, (rows, lo), 1)
-            np.add.at(diff, (rows, hi + 1), -1)
-            roi |= np.cumsum(diff, axis=1)[:, :w] > 0
-        return roi
+        front = rect[..., 2] > 0.5
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = np.stack([r.focal_px * rect[..., 0] / rect[..., 2] + r.cx_px,
+                           r.focal_px * rect[..., 1] / rect[..., 2] + r.cy_px], axis=-1)
+        # One polyline per plumb line, drawn roi_half_width_px wide: a 0.5 m
+        # drop step projects tens of rows apart at survey range, so marking
+        # the samples alone would leave the band mostly gaps.
+        far = 4.0 * max(h, w)          # keeps cv2's integer coordinates in range
+        polys = [np.round(np.clip(uv[i][front[i]], -far, far)).astype(np.int32)
+                 for i in range(len(tops)) if front[i].sum() >= 2]
+        mask = np.zeros((h, w), np.uint8)
+        cv2.polylines(mask, polys, False, 1, thickness=2 * int(self.config.roi_half_width_px) + 1)
+        return mask > 0
 
     def match_design(self, points_world: np.ndarray) -> "DesignMatch":
         """Each point against the corridor's design conductors of its span (one

@@ -30,6 +30,14 @@ complete where the application wants completeness:
   is below ``min_texture`` (gray levels per pixel) carry no matchable
   signal and are rejected.
 
+* **Sub-pixel refinement** (``refine``, off by default): the checked map
+  is refined by 1-D Lucas-Kanade on the intensities (:func:`refine_disparity`),
+  once over the matched rectangles and before the ROI cut. SGM's parabola
+  is pulled towards integer disparities (on the rendered survey flights its
+  median error swings by +-0.25 px with the true disparity's fractional
+  part); the fit removes that and most of the noise (error MAD 0.10-0.21 ->
+  0.03-0.05 px at half scale there).
+
 The survivors form the **strict** map: NaN where nothing is reliable (the
 validity mask the onboard pipeline needs). With ``fill_holes=True`` the
 pixels that passed every check but the texture one keep their SGM value
@@ -225,6 +233,22 @@ def _match_crop(gl: np.ndarray, gr: np.ndarray, p: _Params, pad_left: int, pad_r
     return np.where(ok, dl, np.nan).astype(np.float32), texture_ok
 
 
+def _refine_box(gl: np.ndarray, gr: np.ndarray, disp: np.ndarray, params: "RefineParams") -> np.ndarray:
+    """:func:`refine_disparity` on the bounding box of the finite pixels (plus
+    the right-view columns they reach); elsewhere NaN as given."""
+    finite = np.isfinite(disp)
+    rows, cols = np.flatnonzero(finite.any(axis=1)), np.flatnonzero(finite.any(axis=0))
+    if rows.size == 0:
+        return disp
+    pad = params.window_px // 2 + 2
+    reach = int(math.ceil(float(np.nanmax(disp)) + params.max_shift_px))
+    ya, yb = max(0, rows[0] - pad), min(gl.shape[0], rows[-1] + 1 + pad)
+    xa, xb = max(0, cols[0] - pad - reach), min(gl.shape[1], cols[-1] + 1 + pad)
+    out = disp.copy()
+    out[ya:yb, xa:xb] = refine_disparity(gl[ya:yb, xa:xb], gr[ya:yb, xa:xb], disp[ya:yb, xa:xb], params)
+    return out
+
+
 def _intervals(cols: np.ndarray, gap: int) -> list[tuple[int, int]]:
     """[start, stop) runs of True in ``cols``, runs closer than ``gap`` merged."""
     idx = np.flatnonzero(cols)
@@ -241,7 +265,8 @@ def match_dense(left: np.ndarray, right: np.ndarray, *, max_disparity: float,
                 block_size: int | None = None, uniqueness_ratio: int = 10,
                 lr_max_diff_px: float = 1.0, speckle_area_frac: float = 5e-4,
                 speckle_range_px: float = 2.0, min_texture: float = 0.2,
-                strip_rows: int | None = None) -> DenseResult:
+                strip_rows: int | None = None,
+                refine: "RefineParams | dict | bool | None" = None) -> DenseResult:
     """Dense left-view disparity, strict and (optionally) hole-filled.
 
     :param left: (H, W, 3) uint8 BGR or (H, W) uint8 gray, rectified left.
@@ -259,6 +284,12 @@ def match_dense(left: np.ndarray, right: np.ndarray, *, max_disparity: float,
     :param min_texture: float, gray levels / px, minimum mean |d/dx| over the
         block (0 disables).
     :param strip_rows: int or None, row strip height for ROI matching.
+    :param refine: RefineParams, a dict of its fields, True (defaults) or
+        None / False: sub-pixel refinement of the checked map by
+        :func:`refine_disparity`, over the matched rectangles before the ROI
+        cut (windows keep their context); pixels whose fit moves them more
+        than ``max_shift_px`` become NaN. The filled map is seeded from the
+        refined values.
     :returns: DenseResult with float32 (H, W) maps, NaN = none.
     """
     gl, gr = _check_pair(left, right, max_disparity)
@@ -270,6 +301,7 @@ def match_dense(left: np.ndarray, right: np.ndarray, *, max_disparity: float,
                 float(lr_max_diff_px), float(speckle_area_frac), float(speckle_range_px),
                 float(min_texture))
 
+    refine_params = _refine_params(refine)
     speckle_area = int(round(p.speckle_area_frac * h * w)) if p.speckle_area_frac > 0 else 0
     if speckle_area:
         speckle_area = max(16, speckle_area)
@@ -281,6 +313,8 @@ def match_dense(left: np.ndarray, right: np.ndarray, *, max_disparity: float,
     if roi is None:
         region = np.ones((h, w), bool)
         checked, texture_ok = _match_crop(gl, gr, p, ctx, ctx, speckle_area)
+        if refine_params is not None:
+            checked = refine_disparity(gl, gr, checked, refine_params)
     else:
         region = check_shape(roi, [h, w], "roi", dtype=bool)
         checked = np.full((h, w), np.nan, np.float32)
@@ -298,6 +332,10 @@ def match_dense(left: np.ndarray, right: np.ndarray, *, max_disparity: float,
                 inner = (slice(y0 - ya, y1 - ya), slice(x0 - xa, x1 - xa))
                 checked[y0:y1, x0:x1] = crop[inner]
                 texture_ok[y0:y1, x0:x1] = tex[inner]
+        if refine_params is not None:
+            # Once over the matched rectangles (not per crop: their margins
+            # overlap), before the ROI cut so windows keep their context.
+            checked = _refine_box(gl, gr, checked, refine_params)
         checked[~region] = np.nan
     strict = np.where(texture_ok, checked, np.nan).astype(np.float32)
     filled = None
@@ -327,6 +365,136 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, *, max_disparity: flo
     res = match_dense(left, right, max_disparity=max_disparity, roi=roi,
                       fill_holes=fill_holes, **options)
     return res.filled if fill_holes else res.strict
+
+
+def _refine_params(refine) -> "RefineParams | None":
+    if refine is None or refine is False:
+        return None
+    if refine is True:
+        return RefineParams()
+    if isinstance(refine, RefineParams):
+        return refine
+    if isinstance(refine, dict):
+        fields = list(RefineParams.__dataclass_fields__)
+        for key in refine:
+            if key not in fields:
+                hint = closest(key, fields)
+                raise PluginError(f"disparity refinement: unknown option '{key}'"
+                                  + (f" (did you mean '{hint}'?)" if hint else ""))
+        return RefineParams(**refine)
+    raise PluginError(f"disparity refinement: refine must be a dict, True or None, got {refine!r}")
+
+
+@dataclass(frozen=True)
+class RefineParams:
+    """Tuning of :func:`refine_disparity` (see there), px unless noted.
+
+    window_px: odd window side; iterations: Gauss-Newton steps;
+    max_shift_px: largest move from the input (beyond it the input was
+    wrong); min_gradient: gray levels / px, RMS of the window's zero-mean x
+    gradient below which the fit is not trusted; converged_px: largest
+    last update of a refined pixel; min_valid_frac: share of the window
+    that must hold input disparities; edge_jump_px: pixels within half a
+    window of an input jump larger than this (between pixels 2 apart) are
+    left alone (0: no such guard).
+    """
+
+    window_px: int = 9
+    iterations: int = 3
+    max_shift_px: float = 1.0
+    min_gradient: float = 1.0
+    converged_px: float = 0.05
+    min_valid_frac: float = 0.5
+    edge_jump_px: float = 1.0
+
+    def __post_init__(self):
+        if self.window_px < 3 or self.window_px % 2 == 0:
+            raise PluginError(f"disparity refinement: window_px must be odd and >= 3, got {self.window_px}")
+        if self.iterations < 1:
+            raise PluginError(f"disparity refinement: iterations must be >= 1, got {self.iterations}")
+        if not (self.max_shift_px > 0 and self.min_gradient >= 0 and self.converged_px > 0
+                and 0 < self.min_valid_frac <= 1 and self.edge_jump_px >= 0):
+            raise PluginError("disparity refinement: need max_shift_px > 0, min_gradient >= 0, "
+                              "converged_px > 0, 0 < min_valid_frac <= 1, edge_jump_px >= 0")
+
+
+def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
+                     params: RefineParams = RefineParams()) -> np.ndarray:
+    """Sub-pixel refinement of a dense disparity map by 1-D Lucas-Kanade.
+
+    Per pixel, ``d`` minimises ``sum_w (R(x - d, y) - L(x, y) - c)^2`` over
+    the ``window_px`` square window ``w`` around it (``c``: a free intensity
+    offset between the views, so a brightness difference does not bias
+    ``d``). Gauss-Newton from the input map, vectorised over the whole map:
+    the right image (bicubic) and its x gradient are warped by each pixel's
+    current ``d_j``; linearised there, ``R(x_j - d) ~ R_w,j - g_j (d - d_j)``
+    with ``g`` the mean of both views' gradients, so every window is a line
+    fit of ``a_j = R_w,j - L_j + g_j d_j`` against ``g_j``; its slope is the
+    new ``d`` (box-filter sums). Building the fit from each neighbour's own
+    linearisation (rather than summing their residuals as an update) keeps
+    the iteration an average, which converges; the residual-sum form
+    amplifies the modes where the box filter's spectrum is negative.
+
+    SGM's sub-pixel step (a parabola through three aggregated costs) is
+    biased towards integer disparities and carries the aggregation's noise;
+    the refinement fits the intensities themselves. Per pixel, where the
+    window holds enough signal (at least ``min_valid_frac`` of it with input
+    disparities, RMS zero-mean gradient >= ``min_gradient``, no input jump
+    within half a window): converged -> the refined value; moved more than
+    ``max_shift_px`` from the input -> NaN (the input was wrong: SGM is
+    within a pixel where it is right). Elsewhere the fit is no evidence
+    either way and the input value stays.
+
+    :param left, right: (H, W) uint8 gray or (H, W, 3) BGR, rectified pair.
+    :param disparity: (H, W) float, px, ``x_right = x_left - d``; NaN = none.
+    :returns: (H, W) float32, px; NaN where the input had none or diverged.
+    """
+    gl, gr = _gray(left, "left"), _gray(right, "right")
+    if gr.shape != gl.shape:
+        raise ShapeError(f"right: shape {gr.shape} does not match left {gl.shape}")
+    d0 = check_shape(disparity, list(gl.shape), "disparity").astype(np.float32)
+    h, w = gl.shape
+    valid = np.isfinite(d0)
+    if not valid.any():
+        return d0.copy()
+    L = gl.astype(np.float32)
+    R = gr.astype(np.float32)
+    k = (params.window_px, params.window_px)
+
+    def box(a):
+        return cv2.boxFilter(a, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+    wv = valid.astype(np.float32)
+    n = box(wv)
+    n_safe = np.maximum(n, 1.0)
+    # The left view's gradient (central differences) stands in for the warped
+    # right one's: the window sums of g then stay fixed over the iterations.
+    g = cv2.Sobel(L, cv2.CV_32F, 1, 0, ksize=1, scale=0.5) * wv
+    s_g = box(g)
+    gg = box(g * g) - s_g * s_g / n_safe
+    inv_gg = np.where(gg > 0, 1.0 / np.maximum(gg, 1e-12), 0.0).astype(np.float32)
+    start = np.where(valid, d0, 0.0).astype(np.float32)
+    d = start.copy()
+    map_x0 = np.arange(w, dtype=np.float32)[None, :].repeat(h, axis=0)
+    map_y = np.arange(h, dtype=np.float32)[:, None].repeat(w, axis=1)
+    step = np.zeros((h, w), np.float32)
+    for _ in range(params.iterations):
+        # Bilinear warp: measured on the rendered flights it leaves less
+        # residual bias by fractional disparity than bicubic (0.01 vs 0.035 px).
+        rw = cv2.remap(R, map_x0 - d, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        a = (rw - L + g * d) * wv
+        ga = box(g * a) - s_g * box(a) / n_safe
+        step = np.clip(ga * inv_gg - d, -params.max_shift_px, params.max_shift_px) * wv
+        d = d + step
+    rms_gradient = np.sqrt(np.maximum(gg, 0.0) / n_safe)
+    signal = valid & (n >= params.min_valid_frac * params.window_px ** 2) \
+        & (rms_gradient >= params.min_gradient)
+    if params.edge_jump_px > 0:
+        # A window across a depth edge mixes two surfaces: leave those alone.
+        signal &= ~np.isnan(drop_disparity_edges(d0, params.edge_jump_px, params.window_px // 2))
+    diverged = signal & (np.abs(d - start) > params.max_shift_px)
+    refined = signal & ~diverged & (np.abs(step) <= params.converged_px)
+    return np.where(refined, d, np.where(valid & ~diverged, d0, np.nan)).astype(np.float32)
 
 
 def plumb_line_roi(shape: tuple[int, ...], points_cam: np.ndarray, down_cam: np.ndarray,
@@ -558,13 +726,17 @@ class SgbmGroundReconstructor:
                     ground) onto the background, and those pixels would
                     triangulate in mid-air, above the ground they show.
                     edge_margin_px 0 disables.
+    refine:         None (off), True or a dict of :class:`RefineParams`:
+                    sub-pixel refinement of the matched map (see
+                    :func:`refine_disparity`), before the edge drop.
     options:        keyword arguments of :func:`match_dense` (block_size,
                     uniqueness_ratio, lr_max_diff_px, min_texture, ...);
                     fill_holes is refused (points must be measured).
     """
 
     def __init__(self, max_disparity: float = 64.0, min_depth_m: float | None = None,
-                 stride_px: int = 1, edge_jump_px: float = 1.0, edge_margin_px: int = 4, **options):
+                 stride_px: int = 1, edge_jump_px: float = 1.0, edge_margin_px: int = 4,
+                 refine=None, **options):
         if "fill_holes" in options:
             raise PluginError("sgbm ground reconstructor: fill_holes is not allowed "
                               "(filled pixels are not measurements)")
@@ -577,12 +749,13 @@ class SgbmGroundReconstructor:
         if not edge_jump_px > 0 or int(edge_margin_px) < 0:
             raise PluginError("sgbm ground reconstructor: need edge_jump_px > 0 and edge_margin_px >= 0")
         self.edge_jump_px, self.edge_margin_px = float(edge_jump_px), int(edge_margin_px)
+        self.refine = _refine_params(refine)
 
     def disparity(self, image_left, image_right, calibration, roi=None) -> np.ndarray:
-        """(H, W) float32 strict disparity, px (NaN = none)."""
+        """(H, W) float32 strict disparity, px (NaN = none), refined when configured."""
         md = _max_disparity(calibration, self.max_disparity, self.min_depth_m)
         return match_dense(image_left, image_right, max_disparity=md, roi=roi,
-                           fill_holes=False, **self.options).strict
+                           fill_holes=False, refine=self.refine, **self.options).strict
 
     def reconstruct(self, image_left, image_right, classes_left, calibration,
                     roi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

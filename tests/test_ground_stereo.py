@@ -413,3 +413,81 @@ def test_pixels_at_a_disparity_jump_are_dropped_and_flat_ones_kept():
     assert np.isfinite(out[6:10, 0:10]).all()
     flat = np.full((10, 10), 5.0, np.float32)
     assert np.array_equal(drop_disparity_edges(flat, 1.0, 3), flat)
+
+
+# ------------------------------------------------------------------ sub-pixel refinement
+
+
+def _fraction_bias(err, gt, bins=8):
+    """Largest |median error| over the bins of the true disparity's fractional part."""
+    frac = np.floor((gt % 1.0) * bins).astype(int)
+    return max(abs(np.median(err[frac == b])) for b in range(bins) if (frac == b).sum() > 50)
+
+
+def test_refinement_removes_sgm_pixel_locking(planar_pair):
+    left, right, gt = planar_pair                 # d = 10 + 0.02 x + 0.01 y: every fraction
+    sgm = gs.match_dense(left, right, max_disparity=31).strict
+    ref = gs.match_dense(left, right, max_disparity=31, refine=True).strict
+    both = np.isfinite(sgm) & np.isfinite(ref)
+    assert both.sum() > 0.9 * np.isfinite(sgm).sum()          # refinement keeps the pixels
+    e_sgm, e_ref = (sgm - gt)[both], (ref - gt)[both]
+    # SGM's parabola is pulled towards integer disparities; the fit is not.
+    assert _fraction_bias(e_sgm, gt[both]) > 0.05
+    assert _fraction_bias(e_ref, gt[both]) < 0.5 * _fraction_bias(e_sgm, gt[both])
+    assert np.median(np.abs(e_ref)) < 0.5 * np.median(np.abs(e_sgm))
+    assert np.median(np.abs(e_ref)) < 0.05
+
+
+def test_refinement_ignores_a_brightness_offset(planar_pair):
+    left, right, gt = planar_pair
+    brighter = np.clip(right.astype(np.int16) + 20, 0, 255).astype(np.uint8)
+    start = (gt + 0.3).astype(np.float32)                     # a start 0.3 px off
+    ref = gs.refine_disparity(left, brighter, start)
+    inner = (slice(20, -20), slice(40, -20))
+    err = np.abs(ref[inner] - gt[inner])
+    assert np.isfinite(ref[inner]).mean() > 0.95
+    assert np.median(err[np.isfinite(err)]) < 0.05
+
+
+def test_refinement_rejects_wrong_inputs_and_keeps_what_it_cannot_judge(planar_pair):
+    left, right, gt = planar_pair
+    start = gt.astype(np.float32).copy()
+    start[100:140, 150:200] += 3.0                            # SGM locked onto a wrong match
+    start[10:20, 60:80] = np.nan                              # a hole stays a hole
+    ref = gs.refine_disparity(left, right, start)
+    assert np.isnan(ref[110:130, 160:190]).mean() > 0.9
+    assert np.isnan(ref[10:20, 60:80]).all()
+    # Without texture there is no signal: the input value stays.
+    flat_l, flat_r = np.full_like(left, 90), np.full_like(right, 90)
+    d = np.full(left.shape, 7.25, np.float32)
+    np.testing.assert_array_equal(gs.refine_disparity(flat_l, flat_r, d), d)
+
+
+def test_refinement_options_are_checked():
+    with pytest.raises(PluginError, match="window_px"):
+        gs.SgbmGroundReconstructor(refine={"windw_px": 9})
+    with pytest.raises(PluginError, match="odd"):
+        gs.RefineParams(window_px=8)
+    with pytest.raises(PluginError):
+        gs.match_dense(np.zeros((32, 32), np.uint8), np.zeros((32, 32), np.uint8),
+                       max_disparity=8, refine="yes")
+    assert gs.SgbmGroundReconstructor(refine=True).refine == gs.RefineParams()
+    assert gs.SgbmGroundReconstructor(refine={"iterations": 2}).refine.iterations == 2
+    assert gs.SgbmGroundReconstructor().refine is None
+
+
+def test_refined_backend_triangulates_closer_to_the_truth(planar_pair):
+    left, right, gt = planar_pair
+    calib = Calib()
+    classes = np.zeros(left.shape, np.uint8)
+    roi = np.zeros(left.shape, bool)
+    roi[30:210, 60:300] = True
+    z_err = {}
+    for refine in (None, True):
+        pts, _ = gs.SgbmGroundReconstructor(max_disparity=31, refine=refine).reconstruct(
+            left, right, classes, calib, roi=roi)
+        u = np.round(pts[:, 0] * calib.focal_px / pts[:, 2] + calib.cx_px).astype(int)
+        v = np.round(pts[:, 1] * calib.focal_px / pts[:, 2] + calib.cy_px).astype(int)
+        z_true = calib.focal_px * calib.baseline_m / gt[v, u]
+        z_err[refine] = np.median(np.abs(pts[:, 2] - z_true))
+    assert z_err[True] < 0.5 * z_err[None]

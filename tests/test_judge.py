@@ -164,6 +164,33 @@ def test_fill_mean_matches_cell_tops():
     assert j.ground_class[0] == "road"
 
 
+def test_fill_interpolates_a_hole_but_never_extrapolates_past_the_matched_edge():
+    p = JudgeParams()
+    rng = np.random.default_rng(3)
+    # flat ground at 10 m all round a 0.8 m hole under the conductor point
+    ring = rng.uniform(-1.25, 1.25, (4000, 2))
+    r = np.hypot(ring[:, 0], ring[:, 1])
+    ring = ring[(r > 0.8) & (r < 1.25)]
+    g = np.column_stack([ring, np.full(len(ring), 10.0)])
+    lab = np.full(len(g), OTHER)
+    j = judge_one(30.0, g, lab, 30.0, params=p)
+    assert j.ground_alt_m[0] == pytest.approx(10.0) and j.clearance_m[0] == pytest.approx(20.0)
+    # the same ground on one side only (the point beyond the edge of the view):
+    # a crown standing there would be read as the ground below; no surface instead
+    half = g[g[:, 0] > 0.0]
+    j = judge_one(30.0, half, lab[: len(half)], 30.0, params=p)
+    assert np.isnan(j.ground_alt_m[0]) and np.isnan(j.clearance_m[0]) and j.ground_class[0] is None
+    # three quarters round still counts as a hole
+    most = g[~((g[:, 0] < 0.0) & (g[:, 1] < 0.0))]
+    j = judge_one(30.0, most, lab[: len(most)], 30.0, params=p)
+    assert j.ground_alt_m[0] == pytest.approx(10.0)
+    # disabled, the half ring fills as before
+    j = judge_one(30.0, half, lab[: len(half)], 30.0, params=JudgeParams(fill_max_offset=1.0))
+    assert j.ground_alt_m[0] == pytest.approx(10.0)
+    with pytest.raises(ClearanceError):
+        JudgeParams(fill_max_offset=1.5)
+
+
 # --- rules and status ------------------------------------------------------------
 
 @pytest.mark.parametrize("clearance, depth, expected", [

@@ -130,3 +130,30 @@ def test_lines_off_the_design_conductors_are_dropped_and_the_rest_named(repo_roo
     m2 = Pipeline.match_design(pipe, far)
     assert not Pipeline.plausible_lines(pipe, m2, np.zeros(21, int)).any()
     assert all(i is None for i in m2.conductor_id)
+
+
+def test_plumb_line_roi_is_a_gapless_band_down_each_column():
+    from types import SimpleNamespace
+
+    from clearance_engine.onboard.pipeline import Pipeline, PipelineConfig
+
+    # A camera at the origin looking along +y, image y down (-z): rect = (x, -z, y).
+    f, cx, cy, h, w = 500.0, 320.0, 240.0, 480, 640
+    pipe = SimpleNamespace(config=PipelineConfig(roi_half_width_px=10, roi_drop_m=30.0),
+                           rect={1: SimpleNamespace(focal_px=f, cx_px=cx, cy_px=cy)},
+                           world_to_rect=lambda k, pose, p: p[:, [0, 2, 1]] * [1.0, -1.0, 1.0])
+    cond = np.array([[0.0, 30.0, 10.0]])      # drops 0.5 m apart project 8.3 rows apart
+    roi = Pipeline.plumb_line_roi(pipe, 1, None, cond, (h, w))
+    top, bottom = int(cy - f * 10.0 / 30.0), h      # v of the conductor, then off the image
+    assert roi[top + 1:bottom, int(cx)].all()       # no gaps between the drop samples
+    assert roi[300, int(cx) - 9:int(cx) + 10].all() and not roi[300, int(cx) + 12:].any()
+    assert not roi[:top - 12].any()
+    assert not Pipeline.plumb_line_roi(pipe, 1, None, np.empty((0, 3)), (h, w)).any()
+
+
+def test_default_ground_options_build_a_refining_matcher():
+    from clearance_engine.onboard.pipeline import PipelineConfig
+    from clearance_engine.plugins.ground_stereo import SgbmGroundReconstructor
+
+    backend = SgbmGroundReconstructor(**PipelineConfig().ground_options)   # the default backend
+    assert backend.refine is not None and backend.stride_px == 3 and backend.min_depth_m == 10.0
