@@ -121,9 +121,12 @@ class _Grid:
 
         Every end marks its surface voxel; free space is marched along an
         evenly strided subset of at most ``max_free_rays`` rays (dense
-        matching gives far more rays than voxels), in chunks of at most
-        ``chunk_samples`` samples so memory stays bounded."""
+        matching gives far more rays than voxels), sampled every half voxel,
+        in chunks of at most ``chunk_samples`` samples so memory stays
+        bounded. Rays are grouped by their sample count (a padded block per
+        group and axis: no per-sample gathers, no (N, 3) broadcasts)."""
         occ = np.zeros(self.shape, dtype=np.uint8)
+        flat = occ.reshape(-1)
         hi = self.origin + (np.array(self.shape) - 1) * self.v
         stride = max(1, int(np.ceil(len(ends) / p.max_free_rays)))
         o_all, e_all = orig[::stride], ends[::stride]
@@ -134,24 +137,32 @@ class _Grid:
         if len(o):
             length = np.linalg.norm(d, axis=1) * (t1 - t0)
             n = np.maximum(np.ceil(length / (0.5 * self.v)).astype(np.int64), 1) + 1
-            csum = np.cumsum(n)
-            start = 0
-            while start < len(o):
-                done = int(csum[start - 1]) if start else 0
-                stop = max(start + 1, int(np.searchsorted(csum, done + p.chunk_samples, side="right")))
-                sl = slice(start, stop)
-                start = stop
-                nn = n[sl]
-                ray = np.repeat(np.arange(len(nn)), nn)
-                first = np.repeat(np.cumsum(nn) - nn, nn)
-                k = np.arange(len(ray)) - first
-                tt = t0[sl][ray] + (t1[sl][ray] - t0[sl][ray]) * k / np.maximum(nn[ray] - 1, 1)
-                pts = o[sl][ray] + d[sl][ray] * tt[:, None]
-                idx = self._index(pts)
-                occ[idx[:, 0], idx[:, 1], idx[:, 2]] = FREE
+            span, last = t1 - t0, np.maximum(n - 1, 1)
+            order = np.argsort(n, kind="stable")
+            n_sorted = n[order]
+            i = 0
+            while i < len(order):
+                # rays of up to 1.25x the group's shortest, padded to its longest
+                j = int(np.searchsorted(n_sorted, int(n_sorted[i] * 1.25) + 1, side="left"))
+                j = max(i + 1, min(j, i + p.chunk_samples // max(int(n_sorted[j - 1]), 1)))
+                width = int(n_sorted[j - 1])
+                sel = order[i:j]
+                i = j
+                k = np.arange(width, dtype=np.float64)[None, :]
+                # sample k at t0 + (t1 - t0) k / (n - 1), each sample's nearest
+                # voxel centre, in the same float operations as _index (so a
+                # sample exactly on a voxel boundary rounds the same way)
+                tt = t0[sel, None] + span[sel, None] * k / last[sel, None]
+                cells = None
+                for a in range(3):              # per axis: contiguous (rays, width) blocks
+                    va = np.floor((o[sel, a][:, None] + d[sel, a][:, None] * tt - self.origin[a])
+                                  / self.v + 0.5)
+                    np.clip(va, 0, self.shape[a] - 1, out=va)
+                    cells = va if cells is None else cells * self.shape[a] + va
+                flat[cells[k < n[sel, None]].astype(np.int64)] = FREE
         inside = np.all((ends >= self.origin) & (ends <= hi), axis=1)
         idx = self._index(ends[inside])
-        occ[idx[:, 0], idx[:, 1], idx[:, 2]] = SURFACE
+        flat[(idx[:, 0] * self.shape[1] + idx[:, 1]) * self.shape[2] + idx[:, 2]] = SURFACE
         return occ
 
     def _index(self, pts) -> np.ndarray:
@@ -212,13 +223,17 @@ def _run_exceeds(mask, max_run) -> np.ndarray:
 
 def _clip_segments(a, b, lo, hi):
     """Parametric [t0, t1] of segments a->b inside the box lo..hi (slab method)."""
-    d = b - a
+    # axis-major (3, M): numpy is slow on (M, 3) broadcasts (inner loops of 3)
+    a = np.ascontiguousarray(np.asarray(a, dtype=np.float64).T)
+    d = np.asarray(b, dtype=np.float64).T - a
+    lo = np.asarray(lo, dtype=np.float64)[:, None]
+    hi = np.asarray(hi, dtype=np.float64)[:, None]
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / d
         ta = (lo - a) * inv
         tb = (hi - a) * inv
     tmin = np.where(d == 0, np.where((a >= lo) & (a <= hi), -np.inf, np.inf), np.minimum(ta, tb))
     tmax = np.where(d == 0, np.where((a >= lo) & (a <= hi), np.inf, -np.inf), np.maximum(ta, tb))
-    t0 = np.clip(tmin.max(axis=1), 0.0, 1.0)
-    t1 = np.clip(tmax.min(axis=1), 0.0, 1.0)
+    t0 = np.clip(tmin.max(axis=0), 0.0, 1.0)
+    t1 = np.clip(tmax.min(axis=0), 0.0, 1.0)
     return t0, t1

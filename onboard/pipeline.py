@@ -344,7 +344,8 @@ class Pipeline:
         return keep
 
 
-def cross_profile(image: np.ndarray, centreline: np.ndarray, band_px: int = 3) -> np.ndarray:
+def cross_profile(image: np.ndarray, centreline: np.ndarray, band_px: int = 3,
+                  tile_px: int = 64) -> np.ndarray:
     """(H, W) float32 in [0, 1]: the conductors' own cross-profile in the image,
     within ``band_px`` of the detected centrelines, for the sub-pixel centre.
 
@@ -354,19 +355,51 @@ def cross_profile(image: np.ndarray, centreline: np.ndarray, band_px: int = 3) -
     pixels wide; its sign is taken from the centreline pixels (dark against
     sky, dark or bright against ground). Measured on rendered survey and
     published frames, it brings the fitted conductors from 0.7-1.5 m to
-    0.11-0.21 m (median) of the truth."""
-    c = np.asarray(centreline, dtype=bool)
-    if not c.any():
+    0.11-0.21 m (median) of the truth.
+
+    Only the ``tile_px`` tiles the band touches are filtered (runs of
+    adjacent tiles as one crop, with a margin of the wider blur's kernel
+    radius, so the values are those of filtering the whole image: a few
+    lines cover a fraction of the frame)."""
+    c = np.ascontiguousarray(np.asarray(centreline, dtype=bool))
+    h, w = c.shape
+    pts = cv2.findNonZero(c.view(np.uint8))
+    if pts is None:
         return np.zeros(c.shape, np.float32)
-    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    g = gray.astype(np.float32)
-    dog = cv2.GaussianBlur(g, (0, 0), 4.0) - cv2.GaussianBlur(g, (0, 0), 1.0)
-    sign = 1.0 if np.median(dog[c]) >= 0 else -1.0
+    pts = pts.reshape(-1, 2)
+    xs, ys = pts[:, 0], pts[:, 1]
+    t = max(int(tile_px), 2 * band_px + 1)
+    act = np.zeros(((h + t - 1) // t, (w + t - 1) // t), bool)
+    for d in (-band_px, band_px):           # a band pixel's tile is between these
+        for e in (-band_px, band_px):
+            act[np.clip(ys + d, 0, h - 1) // t, np.clip(xs + e, 0, w - 1) // t] = True
+    margin = 16                             # radius of cv2's sigma-4 float kernel (33 taps)
+    dog = np.zeros((h, w), np.float32)
+    runs = []
+    for ty in np.flatnonzero(act.any(axis=1)):
+        row = np.concatenate([[False], act[ty], [False]])
+        edges = np.flatnonzero(row[1:] != row[:-1])
+        for a, b in zip(edges[::2], edges[1::2]):
+            y0, y1, x0, x1 = ty * t, min((ty + 1) * t, h), a * t, min(b * t, w)
+            cy0, cy1 = max(y0 - margin, 0), min(y1 + margin, h)
+            cx0, cx1 = max(x0 - margin, 0), min(x1 + margin, w)
+            crop = image[cy0:cy1, cx0:cx1]
+            gray = crop if crop.ndim == 2 else cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY)
+            g = gray.astype(np.float32)
+            d_ = cv2.GaussianBlur(g, (0, 0), 4.0) - cv2.GaussianBlur(g, (0, 0), 1.0)
+            dog[y0:y1, x0:x1] = d_[y0 - cy0:y1 - cy0, x0 - cx0:x1 - cx0]
+            runs.append((slice(y0, y1), slice(x0, x1)))
+    sign = 1.0 if np.median(dog[ys, xs]) >= 0 else -1.0
     k = 2 * band_px + 1
-    near = cv2.dilate(c.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
-    out = np.where(near, np.clip(sign * dog, 0.0, None), 0.0).astype(np.float32)
-    peak = float(out.max())
-    return out / peak if peak > 0 else out
+    near = cv2.dilate(c.view(np.uint8), np.ones((k, k), np.uint8)) > 0
+    out = np.zeros((h, w), np.float32)
+    for sl in runs:
+        out[sl] = np.where(near[sl], np.clip(sign * dog[sl], 0.0, None), 0.0)
+    peak = max(float(out[sl].max()) for sl in runs)
+    if peak > 0:
+        for sl in runs:
+            out[sl] /= peak
+    return out
 
 
 def cell_medians(points_world: np.ndarray, labels: np.ndarray, cell_m: float, min_points: int

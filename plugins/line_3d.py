@@ -358,7 +358,7 @@ def _mask(m, name) -> np.ndarray:
     a = np.asarray(m)
     if a.ndim != 2:
         raise ShapeError(f"{name}: expected shape (H, W), got {a.shape}")
-    return a.astype(bool)
+    return a if a.dtype == bool else a.astype(bool)      # read only: no copy needed
 
 
 def _prob(prob, mask, name) -> np.ndarray:
@@ -423,10 +423,25 @@ def _order(pts: np.ndarray) -> np.ndarray:
     return pts[np.argsort(t, kind="stable")]
 
 
+def _set_pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(ys, xs) int64 of a bool mask's set pixels in row-major order (as
+    np.nonzero; cv2.findNonZero is several times faster on sparse masks)."""
+    pts = cv2.findNonZero(np.ascontiguousarray(mask).view(np.uint8))
+    if pts is None:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    pts = pts.reshape(-1, 2).astype(np.int64)
+    return pts[:, 1], pts[:, 0]
+
+
 def _curves(mask: np.ndarray, prob: np.ndarray, min_len: float, p: EpipolarParams) -> list[_Curve]:
-    ys, xs = np.nonzero(mask)
-    pad = np.zeros((mask.shape[0] + 2, mask.shape[1] + 2), bool)
-    ys, xs = ys + 1, xs + 1
+    ys, xs = _set_pixels(mask)
+    if ys.size == 0:
+        return []
+    # work in the set pixels' bounding box (a centreline mask is sparse):
+    # pixel (y, x) of the mask is (y - y0 + 1, x - x0 + 1) of ``pad``
+    y0, x0 = int(ys.min()), int(xs.min())
+    pad = np.zeros((int(ys.max()) - y0 + 3, int(xs.max()) - x0 + 3), bool)
+    ys, xs = ys - y0 + 1, xs - x0 + 1
     pad[ys, xs] = True
     ys, xs = _unstair(pad, ys, xs)
     # cut junctions with their ring, so no branch stays attached diagonally
@@ -439,13 +454,19 @@ def _curves(mask: np.ndarray, prob: np.ndarray, min_len: float, p: EpipolarParam
             for dx in (-1, 0, 1):
                 near |= jimg[ys + dy, xs + dx]
         ys, xs = ys[~near], xs[~near]
-    ys, xs = ys - 1, xs - 1
-    cut = np.zeros(mask.shape, np.uint8)
+    cut = np.zeros(pad.shape, np.uint8)
     cut[ys, xs] = 1
     n, labels = cv2.connectedComponents(cut, connectivity=8)
     if n <= 1:
         return []
     lab = labels[ys, xs]
+    # pieces numbered by their first pixel in row-major order (independent
+    # of OpenCV's labelling order and of the crop)
+    first = np.unique(lab, return_index=True)[1]
+    rank = np.empty(n, np.int64)
+    rank[lab[np.sort(first)]] = np.arange(1, n)
+    lab = rank[lab]
+    ys, xs = ys + (y0 - 1), xs + (x0 - 1)
     order = np.argsort(lab, kind="stable")
     bounds = np.searchsorted(lab[order], np.arange(1, n + 1))
     pieces = []

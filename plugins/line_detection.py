@@ -348,16 +348,20 @@ def _nms_sparse(response, ys, xs, normal_c, rad) -> np.ndarray:
     c, s_ = np.cos(normal_c), np.sin(normal_c)
     ok = np.ones(ys.size, bool)
     for step in range(1, int(math.ceil(float(rad.max(initial=1.0)))) + 1):
-        active = ok & (rad >= step - 1e-3)      # within the radius, inclusive (float-safe)
-        if not active.any():
+        # within the radius, inclusive (float-safe); only those still standing
+        act = np.flatnonzero(ok & (rad >= step - 1e-3))
+        if act.size == 0:
             break
+        ya, xa, ra, ca, sa = ys[act], xs[act], r[act], c[act], s_[act]
+        lost = np.zeros(act.size, bool)
         for sgn in (1, -1):
-            ny = np.clip(np.rint(ys + sgn * step * s_).astype(np.int64), 0, h - 1)
-            nx = np.clip(np.rint(xs + sgn * step * c).astype(np.int64), 0, w - 1)
+            ny = np.clip(np.rint(ya + sgn * step * sa).astype(np.int64), 0, h - 1)
+            nx = np.clip(np.rint(xa + sgn * step * ca).astype(np.int64), 0, w - 1)
             # strict on one side so a flat top keeps exactly one pixel
             nb = response[ny, nx]
-            beaten = (nb > r) if sgn == 1 else (nb >= r)
-            ok &= ~(active & beaten & ~((ny == ys) & (nx == xs)))
+            beaten = (nb > ra) if sgn == 1 else (nb >= ra)
+            lost |= beaten & ~((ny == ya) & (nx == xa))
+        ok[act[lost]] = False
     return ok
 
 
@@ -371,15 +375,17 @@ def _segments(shape: tuple[int, int], ys: np.ndarray, xs: np.ndarray, dirs: np.n
     """
     nbins = int(round(180.0 / p.bin_deg))
     half = math.radians(p.bin_deg)          # window: one bin each side, overlapping
-    m = np.zeros(shape, np.uint8)
     out = []
     for b in range(nbins):
         phi = b * math.pi / nbins
         sel = np.abs(((dirs - phi) + math.pi / 2) % math.pi - math.pi / 2) <= half
         if sel.sum() < p.min_length * diag * 0.5:
             continue
-        m[:] = 0
-        m[ys[sel], xs[sel]] = 255
+        # the image up to the bin's last row and column: the origin (so every
+        # rho and the vote order) stays, the accumulator shrinks with it
+        by, bx = ys[sel], xs[sel]
+        m = np.zeros((int(by.max()) + 1, int(bx.max()) + 1), np.uint8)
+        m[by, bx] = 255
         lines = cv2.HoughLinesP(m, 1, np.pi / 360,
                                 threshold=max(int(p.min_length * diag * 0.5), 5),
                                 minLineLength=p.min_length * diag, maxLineGap=p.max_gap * diag)
@@ -644,9 +650,14 @@ def render(lines: list[DetectedLine], shape: tuple[int, int], centre_confidence:
         if ln.confidence >= centre_confidence:
             cv2.polylines(centre, [pts], False, 255, thickness=1)
     # polylines can touch where lines cross or a vertex turns: thin (sparse,
-    # cost grows with the drawn pixels, not the image)
-    centre = thin(centre > 0)
-    return prob, centre & (prob > 0)
+    # cost grows with the drawn pixels, not the image), within the drawn
+    # pixels' bounding box (zeros around it stay zeros)
+    out = np.zeros(shape, bool)
+    x, y, w, h = cv2.boundingRect(centre)
+    if w > 0 and h > 0:
+        box = (slice(y, y + h), slice(x, x + w))
+        out[box] = thin(centre[box] > 0) & (prob[box] > 0)
+    return prob, out
 
 
 def outline(lines: list[DetectedLine], shape: tuple[int, int]) -> np.ndarray:

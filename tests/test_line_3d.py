@@ -546,3 +546,65 @@ def test_shallow_crossing_bundle_one_line_each(amp_px, median_m):
     err_meas = res.disparity_measured_px - f * b / z_true
     err_model = res.disparity_px - f * b / z_true
     assert np.std(err_model) < 0.5 * np.std(err_meas)
+
+
+# -- speed paths: same results as the plain computation ------------------------
+
+def test_set_pixels_is_row_major_nonzero():
+    rng = np.random.default_rng(3)
+    for mask in (rng.random((97, 130)) < 0.01, np.zeros((40, 50), bool),
+                 (rng.random((120, 90)) < 0.05)[::2, 1::3]):     # a strided view too
+        ys, xs = line_3d._set_pixels(mask)
+        ey, ex = np.nonzero(mask)
+        np.testing.assert_array_equal(ys, ey)
+        np.testing.assert_array_equal(xs, ex)
+
+
+def test_curves_do_not_depend_on_where_the_mask_sits():
+    """Curves are found in the set pixels' bounding box and numbered by their
+    first pixel: the same centrelines moved in the frame give the same
+    curves, in the same order, moved."""
+    small = np.zeros((200, 300), bool)
+    for k, (y0, slope) in enumerate(((60, 0.2), (150, -0.2), (100, 0.05))):
+        x = np.arange(20 + 10 * k, 280 - 15 * k)
+        small[np.rint(y0 + slope * (x - 150)).astype(int), x] = True
+    small = cv2.ximgproc.thinning(small.astype(np.uint8) * 255) > 0
+    big = np.zeros((H, W), bool)
+    dy, dx = 333, 517
+    big[dy:dy + 200, dx:dx + 300] = small
+    p = line_3d.EpipolarParams()
+    c_small = line_3d._curves(small, line_3d._prob(None, small, "p"), 30, p)
+    c_big = line_3d._curves(big, line_3d._prob(None, big, "p"), 30, p)
+    assert len(c_small) == len(c_big) == 3
+    for a, b in zip(c_small, c_big):
+        np.testing.assert_array_equal(a.pts + [dx, dy], b.pts)
+        np.testing.assert_allclose(a.sub + [dx, dy], b.sub, atol=1e-4)
+
+
+def _cross_profile_whole_image(image, centreline, band_px=3):
+    """The profile computed on the whole frame (the definition)."""
+    c = np.asarray(centreline, bool)
+    g = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    dog = cv2.GaussianBlur(g, (0, 0), 4.0) - cv2.GaussianBlur(g, (0, 0), 1.0)
+    sign = 1.0 if np.median(dog[c]) >= 0 else -1.0
+    k = 2 * band_px + 1
+    near = cv2.dilate(c.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+    out = np.where(near, np.clip(sign * dog, 0.0, None), 0.0).astype(np.float32)
+    return out / float(out.max())
+
+
+@pytest.mark.parametrize("tile_px", [16, 64, 5000])
+def test_cross_profile_on_tiles_equals_the_whole_image(tile_px):
+    from clearance_engine.onboard.pipeline import cross_profile
+    rng = np.random.default_rng(5)
+    img = rng.integers(90, 200, (H, W, 3), dtype=np.uint8)
+    img = cv2.GaussianBlur(img, (0, 0), 2.0)
+    cl = np.zeros((H, W), np.uint8)
+    for y0, y1 in ((100, 180), (500, 430), (900, 955)):       # one touches the bottom edge
+        cv2.line(img, (0, y0), (W - 1, y1), (40, 40, 40), 3)
+        cv2.line(cl, (0, y0), (W - 1, y1), 1, 1)
+    got = cross_profile(img, cl > 0, tile_px=tile_px)
+    want = _cross_profile_whole_image(img, cl > 0)
+    np.testing.assert_array_equal(got, want)
+    assert got.max() == 1.0 and (got > 0).mean() < 0.05
+    assert not cross_profile(img, np.zeros((H, W), bool)).any()

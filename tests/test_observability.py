@@ -98,3 +98,44 @@ def test_fewer_free_space_rays_never_observe_more():
 def test_ray_params_must_be_positive():
     with pytest.raises(ClearanceError, match="max_free_rays"):
         ColumnParams(max_free_rays=0)
+
+
+def _reference_mark(grid, orig, ends, p):
+    """The plain per-sample march: every ray of the strided subset sampled
+    every half voxel over its clipped stretch, each sample's nearest voxel."""
+    from clearance_engine.observability import FREE, SURFACE, _clip_segments
+    occ = np.zeros(grid.shape, np.uint8)
+    hi = grid.origin + (np.array(grid.shape) - 1) * grid.v
+    stride = max(1, int(np.ceil(len(ends) / p.max_free_rays)))
+    for o, e in zip(orig[::stride], ends[::stride]):
+        t0, t1 = _clip_segments(o[None], e[None], grid.origin, hi)
+        if not t1[0] > t0[0]:
+            continue
+        n = max(int(np.ceil(np.linalg.norm(e - o) * (t1[0] - t0[0]) / (0.5 * grid.v))), 1) + 1
+        tt = t0[0] + (t1[0] - t0[0]) * np.arange(n) / max(n - 1, 1)
+        idx = grid._index(o + (e - o) * tt[:, None])
+        occ[idx[:, 0], idx[:, 1], idx[:, 2]] = FREE
+    inside = np.all((ends >= grid.origin) & (ends <= hi), axis=1)
+    idx = grid._index(ends[inside])
+    occ[idx[:, 0], idx[:, 1], idx[:, 2]] = SURFACE
+    return occ
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_grouped_march_marks_what_a_plain_march_marks(seed):
+    from clearance_engine.observability import _Grid
+    rng = np.random.default_rng(seed)
+    cond = _line(z=20.0 + rng.uniform(-1, 1), n=30) + [0.0, rng.uniform(-1, 1), 0.0]
+    p = ColumnParams(max_free_rays=3000, chunk_samples=5000)    # several chunks and groups
+    grid = _Grid.around(cond, p)
+    # rays of very different lengths and directions, some outside the grid
+    cams = rng.uniform([0, -30, 25], [40, -10, 45], size=(4000, 3))
+    ends = np.column_stack([rng.uniform(0, 40, 4000), rng.uniform(-5, 5, 4000),
+                            rng.uniform(-2, 22, 4000)])
+    got = grid.mark(cams, ends, p)
+    want = _reference_mark(grid, cams, ends, p)
+    # exactly: a ray crossing the grid between two parallel faces samples at
+    # rational voxel positions, some on a voxel boundary, which must round
+    # the same way
+    np.testing.assert_array_equal(got, want)
+    assert (got == 1).sum() > 1000 and (got == 2).sum() > 100
