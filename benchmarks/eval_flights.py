@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     config = PipelineConfig() if args.ground_scale is None else PipelineConfig(ground_scale=args.ground_scale)
 
     head = (f"{'flight':<26} {'meas':>5} {'w/clr':>5} {'on-cond%':>8} {'MAE m':>6} {'p95 m':>6} "
-            f"{'bias m':>7} {'violating':>9} {'confirmed':>9} {'false trk':>9} {'false safe':>10} "
+            f"{'bias m':>7} {'violating':>9} {'confirmed':>9} {'suspected':>9} {'false trk':>9} {'false safe':>10} "
             f"{'safe near':>9} {'s/frame':>7}")
     print(head)
     stages = []
@@ -63,7 +63,8 @@ def main(argv=None) -> int:
         lat = summary.total_latency_s.get("median", float("nan"))
         print(f"{name:<26} {ev.measurements:>5} {ev.with_clearance:>5} {ev.on_true_conductor_pct:>8.1f} "
               f"{ev.clearance_mae_m:>6.3f} {ev.clearance_p95_m:>6.3f} {ev.clearance_bias_m:>+7.3f} "
-              f"{len(ev.violating_obstacles):>9} {len(ev.found_confirmed):>9} {len(ev.false_tracks):>9} "
+              f"{len(ev.violating_obstacles):>9} {len(ev.found_confirmed):>9} {len(ev.found_suspected):>9} "
+              f"{len(ev.false_tracks):>9} "
               f"{ev.false_safe:>10} {ev.safe_near_violation:>9} {lat:>7.2f}", flush=True)
         stages.append((name, summary.stage_latency_s))
     print("\nper-stage latency, median s (p95)")

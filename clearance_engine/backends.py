@@ -108,6 +108,10 @@ class LineDetector(Protocol):
         """Detect conductors.
 
         :param image: (H, W, 3) uint8, BGR, rectified.
+        A backend may also take ``rows``, an optional (H,) bool mask, to
+        search only those rows (zero outside); the pipeline passes it for the
+        right image of a pair (the rows of the left image's centrelines) when
+        ``detect`` accepts it.
         :returns: ``(prob, centreline)``: prob (H, W) float32 in [0, 1], the
             per-pixel conductor probability; centreline (H, W) bool, the
             one-pixel-wide thinned conductor centrelines.

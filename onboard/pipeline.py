@@ -12,6 +12,8 @@ Backends are resolved once from the plugin registry, then called directly.
 """
 from __future__ import annotations
 
+import inspect
+import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -42,7 +44,11 @@ class PipelineConfig:
     bands around projected plumb lines that ground matching is limited to;
     conductor_match_m: largest distance to a design conductor for a point to
     take its id; min_line_points: reconstructed lines with fewer points are
-    dropped; conductor_step_m: spacing of the judged points along each fitted
+    dropped; max_line_sigma_m: a line whose median depth uncertainty (1
+    sigma) exceeds this steers the guidance but is not measured from (its
+    column would stand beside the object below it: on the published
+    riverhill flight such lines, 0.52-1.35 m, lay 1.3-2.7 m from the true
+    conductor; kept ones 0.08-0.39 m); conductor_step_m: spacing of the judged points along each fitted
     conductor; ground_scale: image scale of the ground matching (cost falls
     with its square; the column is still sampled by hundreds of pixels);
     ground_cell_m / ground_cell_min_points: matched ground points are reduced
@@ -60,7 +66,12 @@ class PipelineConfig:
     error MAD from 0.10-0.21 px to 0.04-0.05 px, i.e. the ground height
     noise 3-5x); ``stride_px`` 3: every third pixel in x and y is
     triangulated (a 0.25 m cell still holds about ten points, and the
-    refined neighbours are correlated over the refinement window anyway)."""
+    refined neighbours are correlated over the refinement window anyway);
+    right_rows_margin_px: a right image is searched only in the rows where
+    its left image has conductor centrelines, widened by this (rectified:
+    a conductor point is on the same row in both; the margin covers the
+    detector's row tolerance), when the detector takes ``rows``; a right
+    image whose left has no centreline is not searched at all."""
 
     line_pairs: tuple[int, ...] = (0, 1)
     ground_pair: int = 1
@@ -79,7 +90,9 @@ class PipelineConfig:
     line_mask_margin_px: int = 6
     line_plan_gate_m: float = 3.0
     pair_threads: int = 2
+    right_rows_margin_px: int = 24
     line_vertical_gate_m: float = 15.0
+    max_line_sigma_m: float = 0.5
     ground_options: dict = field(default_factory=lambda: {"min_depth_m": 10.0, "refine": True,
                                                           "stride_px": 3})
     column: ColumnParams = field(default_factory=ColumnParams)
@@ -96,7 +109,10 @@ class Perceived:
     ground_view: the ground pair's view (partial.GroundView) and
     ray_ends_world (K, 3) / ray_labels (K,): every matched ground point
     before the plan-cell reduction, for obstacles seen only in part (None
-    where a perception stand-in has none).
+    where a perception stand-in has none). guidance_points_world: (G, 3) the
+    points the guidance steers by when they differ from the conductor points
+    (lines found only from the detector's band, see reconstruct_lines), else
+    None.
     """
 
     frame_ts: int
@@ -112,6 +128,7 @@ class Perceived:
     ground_view: GroundView | None = None
     ray_ends_world: np.ndarray | None = None
     ray_labels: np.ndarray | None = None
+    guidance_points_world: np.ndarray | None = None
 
 
 class Pipeline:
@@ -123,6 +140,7 @@ class Pipeline:
         self.rect: tuple[Rectifier, ...] = rectifiers(rig)
         reg = registry or build_registry()
         self.detector = reg.create(bk.LINE_DETECTOR, config.line_detector)
+        self._detect_rows = _takes_rows(self.detector)
         self.line3d = reg.create(bk.LINE_RECONSTRUCTOR, config.line_reconstructor)
         self.segmenter = reg.create(bk.GROUND_SEGMENTER, config.ground_segmenter)
         self.ground3d = reg.create(bk.GROUND_RECONSTRUCTOR, config.ground_reconstructor,
@@ -139,6 +157,46 @@ class Pipeline:
             return fn(*args_left), fn(*args_right)
         right = self._pool.submit(fn, *args_right)
         return fn(*args_left), right.result()
+
+    def _map2(self, fn, arg_lists):
+        """fn on each argument tuple, two at a time (see _both)."""
+        out = []
+        for i in range(0, len(arg_lists), 2):
+            if i + 1 < len(arg_lists):
+                out.extend(self._both(fn, arg_lists[i], arg_lists[i + 1]))
+            else:
+                out.append(fn(*arg_lists[i]))
+        return out
+
+    def _detect_lines(self, pairs: dict) -> dict:
+        """``{k: ((prob_l, cl_l), (prob_r, cl_r))}`` of the rectified pairs
+        ``{k: (left, right)}``. All left images first, then each right one
+        only where it can match: a pair whose left image has no centreline
+        gives no conductor point, so its right image is skipped (the survey
+        flight's upper pair sees sky); otherwise, with a detector that takes
+        ``rows``, only the left centreline's rows (plus a margin) are
+        searched (a conductor is on the same rectified row in both)."""
+        ks = list(pairs)
+        lefts = dict(zip(ks, self._map2(self.detector.detect, [(pairs[k][0],) for k in ks])))
+        todo, out = [], {}
+        m = self.config.right_rows_margin_px
+        for k in ks:
+            cl_l = lefts[k][1]
+            rows = np.asarray(cl_l).any(axis=1)
+            if not rows.any():
+                h, w = cl_l.shape
+                out[k] = (lefts[k], (np.zeros((h, w), np.float32), np.zeros((h, w), bool)))
+            elif self._detect_rows:
+                # widen the rows by m: a running count over a (2m + 1)-row window
+                c = np.concatenate([[0], np.cumsum(rows)])
+                i = np.arange(rows.size)
+                rows = c[np.minimum(i + m + 1, rows.size)] - c[np.maximum(i - m, 0)] > 0
+                todo.append((k, (pairs[k][1], rows)))
+            else:
+                todo.append((k, (pairs[k][1],)))
+        for (k, _), right in zip(todo, self._map2(self.detector.detect, [a for _, a in todo])):
+            out[k] = (lefts[k], right)
+        return {k: out[k] for k in ks}
 
     def close(self) -> None:
         if self._pool is not None:
@@ -192,29 +250,35 @@ class Pipeline:
             rectified[k] = self.rect[k].rectify(_bgr(left), _bgr(right))
             t["rectify"] += time.perf_counter() - t0
 
-        cond_world, cond_ids, lines_seen, line_prob = [], [], 0, {}
+        t0 = time.perf_counter()
+        detected = self._detect_lines({k: rectified[k] for k in cfg.line_pairs})
+        t["line_detection"] += time.perf_counter() - t0
+        cond_world, cond_ids, lines_seen, line_prob, guide_world = [], [], 0, {}, []
         for k in cfg.line_pairs:
             lr, rr = rectified[k]
-            t0 = time.perf_counter()
-            (prob_l, cl_l), (prob_r, cl_r) = self._both(self.detector.detect, (lr,), (rr,))
+            (prob_l, cl_l), (prob_r, cl_r) = detected[k]
             line_prob[k] = prob_l
-            t["line_detection"] += time.perf_counter() - t0
             t0 = time.perf_counter()
             prof_l, prof_r = self._both(cross_profile, (lr, cl_l), (rr, cl_r))
-            pts, line_id, keep = reconstruct_lines(
+            pts, line_id, keep, coarse = reconstruct_lines(
                 self.line3d, self.rect[k], self._up_rect(k, self._pose(fs, k)), (cl_l, cl_r),
-                (prof_l, prof_r), (prob_l, prob_r), cfg.conductor_step_m, cfg.min_line_points)
+                (prof_l, prof_r), (prob_l, prob_r), cfg.conductor_step_m, cfg.min_line_points,
+                cfg.max_line_sigma_m)
             t["line_3d"] += time.perf_counter() - t0
             if keep.any():
                 world = self.rect_to_world(k, self._pose(fs, k), pts[keep])
                 match = self.match_design(world)
                 ok = self.plausible_lines(match, line_id[keep])
                 if ok.any():
-                    cond_world.append(world[ok])
-                    cond_ids.append(match.conductor_id[ok])
+                    # coarse lines (metres off in depth) steer the UAV; they do not measure
+                    fine = ok & ~coarse[keep]
+                    cond_world.append(world[fine])
+                    cond_ids.append(match.conductor_id[fine])
+                    guide_world.append(world[ok & coarse[keep]])
                     lines_seen += len(np.unique(line_id[keep][ok]))
         cond = np.vstack(cond_world) if cond_world else np.empty((0, 3))
         cond_id = np.concatenate(cond_ids) if cond_ids else np.empty(0, dtype=object)
+        guide = np.vstack([cond, *guide_world]) if sum(len(g) for g in guide_world) else None
 
         k = cfg.ground_pair
         pose = self._pose(fs, k)
@@ -250,7 +314,7 @@ class Pipeline:
             ground_labels=labels,
             observed_depth_m=obs.depth_m if obs is not None else np.zeros(0),
             column_reaches_surface=obs.reaches_surface if obs is not None else np.zeros(0, bool),
-            camera_world=camera, timings_s=t, lines_seen=lines_seen,
+            camera_world=camera, timings_s=t, lines_seen=lines_seen, guidance_points_world=guide,
             ground_view=self.ground_view(k, pose, lr.shape[:2], camera),
             ray_ends_world=rays, ray_labels=g_cls[ok].astype(np.int64))
 
@@ -454,27 +518,35 @@ def _bgr(image: np.ndarray) -> np.ndarray:
 
 
 def reconstruct_lines(line3d, calibration, up_rect, centrelines, profiles, bands, step_m: float,
-                      min_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                      min_points: int, max_sigma_m: float = math.inf
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Conductor points (rectified camera frame), line ids and the mask of
     lines with at least ``min_points`` points, from one pair's centrelines
-    (left, right) with the cross-``profiles`` for sub-pixel centres.
+    (left, right) with the cross-``profiles`` for sub-pixel centres, and
+    which points are *coarse* (N,) bool: from the bands, or on a line whose
+    depth uncertainty exceeds ``max_sigma_m``.
 
     When the profiles give no line the detector's ``bands`` are tried: a
     bundle seen end-on is two dark lines a few px apart, its DoG profile has
     two peaks and the sub-pixel centres scatter past the reconstructor's
     limit, while the band is one peak per bundle (measured on the published
-    start frame: 76 -> 499 row crossings, 0 -> 2 lines)."""
+    start frame: 76 -> 499 row crossings, 0 -> 2 lines). Band-centred lines
+    are 0.7-1.5 m off (the reason for the profile, measured on rendered
+    frames): good enough to steer by, with the design keep-out, not to
+    measure a clearance from."""
     cl_l, cl_r = centrelines
-    pts, line_id = _reconstruct(line3d, cl_l, cl_r, calibration, *profiles, up_rect, step_m)
+    pts, line_id, sigma = _reconstruct(line3d, cl_l, cl_r, calibration, *profiles, up_rect, step_m)
     keep = _big_lines(line_id, min_points)
     if not keep.any() and np.any(cl_l) and np.any(cl_r):
-        pts, line_id = _reconstruct(line3d, cl_l, cl_r, calibration, *bands, up_rect, step_m)
-        keep = _big_lines(line_id, min_points)
-    return pts, line_id, keep
+        pts, line_id, sigma = _reconstruct(line3d, cl_l, cl_r, calibration, *bands, up_rect, step_m)
+        return pts, line_id, _big_lines(line_id, min_points), np.ones(len(pts), dtype=bool)
+    return pts, line_id, keep, sigma > max_sigma_m
 
 
 def _reconstruct(line3d, cl_l, cl_r, calibration, prob_l, prob_r, up_rect, step_m):
-    """Conductor points and line ids from the line reconstructor.
+    """Conductor points, line ids and each point's depth uncertainty (m,
+    1 sigma: its line's median; NaN when the backend gives none) from the
+    line reconstructor.
 
     With a rich result the points are sampled every ``step_m`` along each
     fitted catenary: triangulated rows scatter along the viewing ray, the
@@ -482,15 +554,17 @@ def _reconstruct(line3d, cl_l, cl_r, calibration, prob_l, prob_r, up_rect, step_
     if hasattr(line3d, "reconstruct_lines"):
         res = line3d.reconstruct_lines(cl_l, cl_r, calibration, prob_l, prob_r, up_rect)
         if res.lines:
-            pts, ids = [], []
+            pts, ids, sig = [], [], []
             for ln in res.lines:
                 n = max(2, int(np.floor(ln.length_m / step_m)) + 1)
                 pts.append(ln.points_at(np.linspace(ln.s_min_m, ln.s_max_m, n)))
                 ids.append(np.full(n, ln.line_id, dtype=np.int64))
-            return np.vstack(pts), np.concatenate(ids)
-        return res.points_cam, res.line_id
+                own = np.asarray(res.sigma_z_m)[np.asarray(res.line_id) == ln.line_id]
+                sig.append(np.full(n, float(np.median(own)) if own.size else np.nan))
+            return np.vstack(pts), np.concatenate(ids), np.concatenate(sig)
+        return res.points_cam, res.line_id, np.asarray(res.sigma_z_m, dtype=np.float64)
     pts = check_shape(line3d.reconstruct(cl_l, cl_r, calibration), ["N", 3], "points_cam")
-    return pts, np.zeros(len(pts), dtype=np.int64)
+    return pts, np.zeros(len(pts), dtype=np.int64), np.full(len(pts), np.nan)
 
 
 def _big_lines(line_id: np.ndarray, min_points: int) -> np.ndarray:
@@ -498,3 +572,13 @@ def _big_lines(line_id: np.ndarray, min_points: int) -> np.ndarray:
         return np.zeros(0, dtype=bool)
     ids, counts = np.unique(line_id, return_counts=True)
     return np.isin(line_id, ids[counts >= min_points])
+
+
+def _takes_rows(detector) -> bool:
+    """Whether the detector's ``detect`` takes the optional ``rows`` (row
+    restriction of the classical detector; other backends search the whole
+    image)."""
+    try:
+        return "rows" in inspect.signature(detector.detect).parameters
+    except (TypeError, ValueError):
+        return False

@@ -499,7 +499,10 @@ def _guide(fs, perceived, guided: Guided, source, corridor, summary, n_lines, re
     target = None
     if pose is not None:
         uav = corridor.to_world(pose.lon_deg, pose.lat_deg, pose.alt_m)[0]
-        pts = perceived.conductor_points_world if perceived is not None else np.empty((0, 3))
+        pts = np.empty((0, 3))
+        if perceived is not None:
+            pts = (perceived.conductor_points_world if perceived.guidance_points_world is None
+                   else perceived.guidance_points_world)
         hint = _travel_direction(corridor, uav, guided.direction)
         try:
             target = guided.guidance.next_target(pts, uav, hint)

@@ -505,6 +505,21 @@ def _suppress_duplicates(lines: list[DetectedLine], angle_tol: float, gap_px: fl
     return kept
 
 
+def _runs(mask: np.ndarray, merge_gap: int = 0) -> list[tuple[int, int]]:
+    """Half-open index intervals [a, b) of the True runs of a 1-D bool mask;
+    runs less than ``merge_gap`` apart are joined (one strip is cheaper than
+    two whose context rows overlap)."""
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    out: list[tuple[int, int]] = []
+    for a, b in zip(starts.tolist(), ends.tolist()):
+        if out and a - out[-1][1] < merge_gap:
+            out[-1] = (out[-1][0], b)
+        else:
+            out.append((a, b))
+    return out
+
+
 class ClassicalLineDetector:
     """Ridge + grouping power line detector; see the module docstring.
 
@@ -519,19 +534,35 @@ class ClassicalLineDetector:
             raise PluginError(f"classical line detector: {exc}") from exc
 
     # -- the LineDetector protocol ---------------------------------------
-    def detect(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def detect(self, image: np.ndarray, rows: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
         """Detect conductors.
 
         :param image: (H, W, 3) uint8 BGR.
+        :param rows: optional (H,) bool, the image rows to search (e.g. the
+            rows where the other image of a rectified pair has conductors);
+            outside them prob is 0 and there is no centreline. None: all.
         :returns: ``(prob, centreline)``: (H, W) float32 in [0, 1] (bands of
             the estimated conductor width, valued by confidence) and (H, W)
             bool 1-px centrelines.
         """
-        lines, shape = self.detect_lines(image)
-        return render(lines, shape, self.params.centre_confidence)
+        lines, shape = self.detect_lines(image, rows)
+        prob, centre = render(lines, shape, self.params.centre_confidence)
+        if rows is not None:
+            off = ~np.asarray(rows, bool)
+            prob[off] = 0.0
+            centre[off] = False
+        return prob, centre
 
-    def detect_lines(self, image: np.ndarray) -> tuple[list[DetectedLine], tuple[int, int]]:
-        """Conductor hypotheses in full-image px, and the image (H, W)."""
+    def detect_lines(self, image: np.ndarray, rows: np.ndarray | None = None
+                     ) -> tuple[list[DetectedLine], tuple[int, int]]:
+        """Conductor hypotheses in full-image px, and the image (H, W).
+
+        With ``rows`` ((H,) bool) only ridge pixels in those rows are found:
+        the filters run on row strips around them with enough context that
+        inside the rows the ridge pixels are those of the whole image, and
+        lengths are still fractions of the whole image's diagonal, so a line
+        inside the rows scores as it does on the whole image."""
         p = self.params
         _check_image(image)
         h0, w0 = image.shape[:2]
@@ -539,8 +570,70 @@ class ClassicalLineDetector:
         scale = min(1.0, p.work_diag_px / diag0)
         img = image if scale == 1.0 else cv2.resize(
             image, (round(w0 * scale), round(h0 * scale)), interpolation=cv2.INTER_AREA)
+        if rows is None:
+            gray, resp, ys, xs, dirs = self._ridge_pixels(img)
+            strength = resp[ys, xs]
+        else:
+            rows = np.asarray(rows, bool)
+            if rows.shape != (h0,):
+                raise ShapeError(f"rows must be ({h0},) bool, got {rows.shape}")
+            gray, ys, xs, dirs, strength = self._ridge_pixels_in_rows(img, rows, h0)
+        diag = math.hypot(*gray.shape)
+        k = diag / REF_DIAG_PX
+        segs = _segments(gray.shape, ys, xs, dirs, diag, p)
+        lines = self._group(segs, ys, xs, dirs, strength, gray, diag, k)
+        if scale != 1.0:
+            for ln in lines:
+                ln.points_px = ln.points_px / scale
+                ln.half_width_px /= scale
+        return lines, (h0, w0)
+
+    def _context_px(self, k: float) -> int:
+        """Rows of context a strip needs (work px) so that the ridge pixels
+        of its inner rows are the whole image's: the support of the widest
+        scale's blur (~4 sigma) and side-lobe window (2 sigma + 1, at half
+        resolution), the coherence integration, the NMS reach (2 sigma) and
+        a few px for the Sobel and resampling steps."""
+        p = self.params
+        s = max(p.sigmas_px) * k
+        return int(math.ceil(max(6 * s + 6, 4 * p.coherence_px * k + 4) + 2 * s + 4))
+
+    def _ridge_pixels_in_rows(self, img: np.ndarray, rows: np.ndarray, h0: int):
+        """``(gray, ys, xs, dirs, strength)`` of the ridge pixels in ``rows``
+        (full-image rows) of the work image ``img``."""
+        H = img.shape[0]
         gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
         diag = math.hypot(*gray.shape)
+        k = diag / REF_DIAG_PX
+        # work row r holds full rows [r h0 / H, (r + 1) h0 / H)
+        edges = np.rint(np.arange(H + 1) * (h0 / H)).astype(np.int64)
+        cum = np.concatenate([[0], np.cumsum(rows)])
+        inside = cum[np.maximum(edges[1:], edges[:-1] + 1).clip(max=h0)] - cum[edges[:-1]] > 0
+        ctx = self._context_px(k)
+        parts = []
+        for a, b in _runs(inside, merge_gap=2 * ctx):
+            # even start and height: the half-resolution copies (exact 2x2
+            # means) keep the whole image's grid
+            s0 = max((a - ctx) // 2 * 2, 0)
+            s1 = min(s0 + (b + ctx - s0 + 1) // 2 * 2, H)
+            _, resp, ys, xs, dirs = self._ridge_pixels(img[s0:s1], diag)
+            ys = ys + s0
+            keep = inside[ys]
+            parts.append((ys[keep], xs[keep], dirs[keep], resp[ys[keep] - s0, xs[keep]]))
+        if not parts:
+            e = np.zeros(0, np.int64)
+            return gray, e, e, np.zeros(0, np.float32), np.zeros(0, np.float32)
+        ys, xs, dirs, strength = (np.concatenate(a) for a in zip(*parts))
+        return gray, ys, xs, dirs, strength
+
+    def _ridge_pixels(self, img: np.ndarray, diag: float | None = None):
+        """``(gray, response, ys, xs, dirs)`` of a work-resolution BGR image:
+        the combined ridge response and its 1-px ridge pixels with their
+        line directions (rad, [0, pi)). ``diag``: px, the diagonal the
+        scales follow (a strip's is the whole image's; None: img's own)."""
+        p = self.params
+        gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
+        diag = math.hypot(*gray.shape) if diag is None else diag
         k = diag / REF_DIAG_PX
         sigmas = tuple(s * k for s in p.sigmas_px)
         rd = _ridge_parts(gray, sigmas, p.edge_weight)
@@ -567,13 +660,7 @@ class ClassicalLineDetector:
         ok = _nms_sparse(resp, ys, xs, normal_c, 2.0 * sig)
         ys, xs = ys[ok], xs[ok]
         dirs = np.mod(normal_c[ok] + np.pi / 2, np.pi)
-        segs = _segments(gray.shape, ys, xs, dirs, diag, p)
-        lines = self._group(segs, ys, xs, dirs, resp[ys, xs], gray, diag, k)
-        if scale != 1.0:
-            for ln in lines:
-                ln.points_px = ln.points_px / scale
-                ln.half_width_px /= scale
-        return lines, (h0, w0)
+        return gray, resp, ys, xs, dirs
 
     def _group(self, segs, ys, xs, dirs, strength, gray, diag, k) -> list[DetectedLine]:
         p = self.params

@@ -31,8 +31,10 @@ class TruthPerception:
     ``reach_m`` of the UAV's chainage (in the corridor's world frame), or
     none while ``blind`` says so (lines lost)."""
 
-    def __init__(self, source, corridor, reach_m=25.0, blind=lambda k: False, sees=lambda c: True):
+    def __init__(self, source, corridor, reach_m=25.0, blind=lambda k: False, sees=lambda c: True,
+                 coarse=False):
         self.source, self.corridor, self.reach_m, self.blind = source, corridor, reach_m, blind
+        self.coarse = coarse                 # points only good enough to steer by
         self.sees = sees                     # which true conductors are "reconstructed"
         self.calls = 0
 
@@ -49,8 +51,11 @@ class TruthPerception:
         if len(pw):
             lat, lon, h = world.world_to_geodetic(pw)
             pw = self.corridor.to_world(lon, lat, h)
+        guide = None
+        if self.coarse:
+            guide, pw = pw, np.empty((0, 3))
         n = len(pw)
-        return Perceived(frame_ts=int(fs.frame_ts_ns), conductor_points_world=pw,
+        return Perceived(frame_ts=int(fs.frame_ts_ns), conductor_points_world=pw, guidance_points_world=guide,
                          conductor_id=np.full(n, None, dtype=object), ground_points_world=np.empty((0, 3)),
                          ground_labels=np.empty(0, dtype=np.int64), observed_depth_m=np.zeros(n),
                          column_reaches_surface=np.zeros(n, dtype=bool), camera_world=np.zeros(3),
@@ -108,6 +113,15 @@ def test_closed_loop_holds_when_lines_are_lost(tmp_path):
     # holding: the last key frames stay put (drift only)
     assert abs(ch[-1] - ch[-2]) < 0.5
     assert s.commands_sent == 5           # hold targets are commanded too
+
+
+def test_coarse_lines_steer_but_are_not_measured(tmp_path):
+    def make(source, corridor):
+        return TruthPerception(source, corridor, coarse=True)
+
+    s = run_sim(tmp_path / "f.db", scale=0.1, keyframes=3, make_pipeline=make, min_line_width_px=None)
+    assert s.commands_sent == 3 and s.guidance_status == {"ok": 3}
+    assert s.measurements == 0
 
 
 def test_closed_loop_never_commands_before_lines_are_seen(tmp_path):

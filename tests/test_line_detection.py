@@ -266,3 +266,96 @@ def test_rendered_flight_centrelines_on_conductors_and_none_on_clutter(repo_root
     for img, mask in empty:
         assert not mask.any()
         assert not det.detect(img)[1].any()
+
+
+def _band_rows(centre, margin):
+    rows = centre.any(axis=1)
+    c = np.concatenate([[0], np.cumsum(rows)])
+    i = np.arange(rows.size)
+    return c[np.minimum(i + margin + 1, rows.size)] - c[np.maximum(i - margin, 0)] > 0
+
+
+@pytest.mark.parametrize("size", [(540, 360), (1080, 720)])
+def test_rows_restrict_detection_and_keep_the_whole_image_result_inside(size):
+    """detect(image, rows): outside the rows nothing; inside them the ridge
+    pixels are exactly the whole image's (strips carry enough context rows,
+    also when the image is processed downscaled) and the lines come out as on
+    the whole image."""
+    bgr, _ = _synthetic(seed=3)
+    bgr = cv2.resize(bgr, size, interpolation=cv2.INTER_LINEAR)
+    det = ld.ClassicalLineDetector()
+    centre = det.detect(bgr)[1]
+    # the band of the two middle conductors only (y 150..270 of 360)
+    sy = size[1] / 360
+    rows = np.zeros(size[1], bool)
+    rows[int(135 * sy):int(285 * sy)] = True
+    prob_b, centre_b = det.detect(bgr, rows=rows)
+    assert not centre_b[~rows].any() and not prob_b[~rows].any()
+    if size == (540, 360):
+        # the segments are not exactly the whole image's: the probabilistic
+        # Hough draws its votes from the point set, which the rows change;
+        # on the upscaled copy the in-row ridge pixels alone (the whole
+        # image's, below) give other segments and lines, so the line-level
+        # check is on the native size only
+        inside = centre & rows[:, None]
+        assert inside.sum() > 0.4 * centre.sum()
+        dist = cv2.distanceTransform((~centre_b).astype(np.uint8), cv2.DIST_L2, 5)
+        assert (dist[inside] <= 1.5).mean() > 0.98
+        dist_full = cv2.distanceTransform((~centre).astype(np.uint8), cv2.DIST_L2, 5)
+        assert (dist_full[centre_b] <= 1.5).mean() > 0.98
+        full = [ln.confidence for ln in det.detect_lines(bgr)[0]]
+        for ln in det.detect_lines(bgr, rows)[0]:
+            if ln.confidence >= 0.5:
+                assert any(abs(ln.confidence - c) < 0.05 for c in full)
+
+    # the ridge pixels in the rows are the whole image's, one by one
+    h0, w0 = bgr.shape[:2]
+    scale = min(1.0, det.params.work_diag_px / math.hypot(h0, w0))
+    img = bgr if scale == 1.0 else cv2.resize(bgr, (round(w0 * scale), round(h0 * scale)),
+                                                interpolation=cv2.INTER_AREA)
+    _, resp, ys, xs, _ = det._ridge_pixels(img)
+    # odd band starts too: rows 1-2 px off an even work row
+    for lo, hi in ((int(135 * sy), int(285 * sy)), (int(137 * sy) + 1, int(181 * sy) + 1)):
+        r = np.zeros(h0, bool)
+        r[lo:hi] = True
+        _, ys_b, xs_b, _, st_b = det._ridge_pixels_in_rows(img, r, h0)
+        work_rows = np.zeros(img.shape[0], bool)
+        work_rows[int(lo * scale):int(math.ceil(hi * scale))] = True
+        sel = work_rows[ys]
+        assert sel.sum() > 100
+        a = set(zip(ys[sel].tolist(), xs[sel].tolist()))
+        b = set(zip(ys_b.tolist(), xs_b.tolist()))
+        assert a == b
+        assert np.allclose(np.sort(resp[ys[sel], xs[sel]]), np.sort(st_b), atol=1e-3)
+
+
+def test_rows_none_selected_and_bad_rows():
+    bgr, _ = _synthetic(seed=1)
+    det = ld.ClassicalLineDetector()
+    prob, centre = det.detect(bgr, rows=np.zeros(bgr.shape[0], bool))
+    assert prob.shape == bgr.shape[:2] and not prob.any() and not centre.any()
+    full = det.detect(bgr)
+    every = det.detect(bgr, rows=np.ones(bgr.shape[0], bool))
+    assert (every[1] == full[1]).mean() > 0.999
+    with pytest.raises(ShapeError):
+        det.detect(bgr, rows=np.ones(bgr.shape[0] + 1, bool))
+
+
+def test_rows_of_a_rendered_pair_find_the_right_image_conductors(repo_root):
+    """The pipeline's use: the right image of a rendered upper pair searched
+    only in the rows of the left image's centrelines finds the same
+    centrelines as the whole right image."""
+    det = ld.ClassicalLineDetector()
+    lefts = _flight_frames(repo_root, "farmland-published-s0", ("cam0",))
+    rights = _flight_frames(repo_root, "farmland-published-s0", ("cam1",))
+    n = common = 0
+    for (left, _), (right, _) in zip(lefts, rights):
+        cl = det.detect(left)[1]
+        if not cl.any():
+            continue
+        full = det.detect(right)[1]
+        band = det.detect(right, rows=_band_rows(cl, 5))[1]
+        dist = cv2.distanceTransform((~band).astype(np.uint8), cv2.DIST_L2, 5)
+        n += int(full.sum())
+        common += int((full & (dist <= 1.5)).sum())
+    assert n > 0 and common / n > 0.95

@@ -43,8 +43,9 @@ class _Fake:
 
 
 def test_conductor_points_are_sampled_on_the_fitted_curve():
-    pts, ids = _reconstruct(_Fake(), None, None, None, None, None, None, 0.5)
+    pts, ids, sigma = _reconstruct(_Fake(), None, None, None, None, None, None, 0.5)
     assert len(pts) == 41 and set(ids.tolist()) == {0}
+    np.testing.assert_allclose(sigma, 1.0)               # the line's median depth sigma
     np.testing.assert_allclose(pts[:, 2], 30.0)          # on the fit, not the raw rows at 33 m
     np.testing.assert_allclose(np.diff(pts[:, 0]), 0.5)
 
@@ -69,14 +70,18 @@ def test_lines_fall_back_to_the_detector_band_only_when_the_profile_gives_none()
     dog, band = np.zeros((8, 8), np.float32), np.ones((8, 8), np.float32)
     # the profile works: the band is never tried
     fake = _PicksyFake(accepts=dog)
-    pts, ids, keep = reconstruct_lines(fake, None, None, (cl, cl), (dog, dog), (band, band), 0.5, 8)
-    assert keep.all() and len(pts) == 41 and len(fake.seen) == 1
+    pts, ids, keep, coarse = reconstruct_lines(fake, None, None, (cl, cl), (dog, dog), (band, band), 0.5, 8)
+    assert keep.all() and len(pts) == 41 and len(fake.seen) == 1 and not coarse.any()
+    # a line whose depth is uncertain beyond the limit (the fake's: 1 m) is coarse
+    _, _, _, coarse = reconstruct_lines(_PicksyFake(accepts=dog), None, None, (cl, cl), (dog, dog),
+                                        (band, band), 0.5, 8, max_sigma_m=0.5)
+    assert coarse.all()
     # a two-peaked bundle profile gives no line: the band does
     fake = _PicksyFake(accepts=band)
-    pts, ids, keep = reconstruct_lines(fake, None, None, (cl, cl), (dog, dog), (band, band), 0.5, 8)
-    assert keep.all() and len(pts) == 41 and [x is band for x in fake.seen] == [False, True]
+    pts, ids, keep, coarse = reconstruct_lines(fake, None, None, (cl, cl), (dog, dog), (band, band), 0.5, 8)
+    assert keep.all() and len(pts) == 41 and [x is band for x in fake.seen] == [False, True] and coarse.all()
     # too few points from both: nothing kept
-    pts, ids, keep = reconstruct_lines(fake, None, None, (cl, cl), (dog, dog), (band, band), 0.5, 100)
+    pts, ids, keep, _ = reconstruct_lines(fake, None, None, (cl, cl), (dog, dog), (band, band), 0.5, 100)
     assert not keep.any()
     # no centreline in one image: nothing to fall back to
     fake = _PicksyFake(accepts=band)
@@ -157,3 +162,84 @@ def test_default_ground_options_build_a_refining_matcher():
 
     backend = SgbmGroundReconstructor(**PipelineConfig().ground_options)   # the default backend
     assert backend.refine is not None and backend.stride_px == 3 and backend.min_depth_m == 10.0
+
+
+class _FakeDetector:
+    """Centreline on row ``line_row`` of the images whose first pixel is
+    nonzero; records what it was asked."""
+
+    def __init__(self, line_row=40, with_rows=True):
+        self.line_row, self.calls = line_row, []
+        if not with_rows:
+            self.detect = self._detect_whole
+
+    def _out(self, image, rows):
+        h, w = image.shape[:2]
+        prob, centre = np.zeros((h, w), np.float32), np.zeros((h, w), bool)
+        if image[0, 0, 0]:
+            centre[self.line_row, 5:w - 5] = True
+            prob[self.line_row - 1:self.line_row + 2] = 0.9
+        if rows is not None:
+            prob[~rows], centre[~rows] = 0.0, False
+        return prob, centre
+
+    def detect(self, image, rows=None):
+        self.calls.append((int(image[0, 0, 1]), rows))
+        return self._out(image, rows)
+
+    def _detect_whole(self, image):
+        self.calls.append((int(image[0, 0, 1]), None))
+        return self._out(image, None)
+
+
+def _fake_pipeline(detector, margin=3):
+    from clearance_engine.onboard.pipeline import Pipeline, PipelineConfig, _takes_rows
+
+    pipe = object.__new__(Pipeline)
+    pipe.config = PipelineConfig(right_rows_margin_px=margin)
+    pipe.detector, pipe._detect_rows, pipe._pool = detector, _takes_rows(detector), None
+    return pipe
+
+
+def _image(lines: bool, tag: int):
+    img = np.zeros((64, 48, 3), np.uint8)
+    img[0, 0] = (255 if lines else 0, tag, 0)
+    return img
+
+
+def test_right_images_searched_only_in_the_left_centreline_rows():
+    det = _FakeDetector(line_row=40)
+    pipe = _fake_pipeline(det, margin=3)
+    # pair 0 sees sky on the left (no line); pair 1 sees a line in both
+    out = pipe._detect_lines({0: (_image(False, 1), _image(True, 2)),
+                              1: (_image(True, 3), _image(True, 4))})
+    assert [c[0] for c in det.calls] == [1, 3, 4]            # lefts first; right 2 skipped
+    assert det.calls[0][1] is None and det.calls[1][1] is None
+    rows = det.calls[2][1]
+    assert rows.shape == (64,) and np.flatnonzero(rows).tolist() == list(range(37, 44))
+    (_, _), (prob_r0, cl_r0) = out[0]
+    assert prob_r0.shape == (64, 48) and not prob_r0.any() and not cl_r0.any()
+    assert out[1][0][1][40].any() and out[1][1][1][40].any()
+    assert list(out) == [0, 1]
+
+
+def test_detector_without_rows_gets_the_whole_right_image():
+    det = _FakeDetector(with_rows=False)
+    pipe = _fake_pipeline(det)
+    assert not pipe._detect_rows
+    out = pipe._detect_lines({1: (_image(True, 3), _image(True, 4)),
+                              0: (_image(False, 1), _image(True, 2))})
+    assert [c[0] for c in det.calls] == [3, 1, 4] and all(r is None for _, r in det.calls)
+    assert out[1][1][1].any() and not out[0][1][1].any()
+
+
+def test_backends_that_take_rows():
+    from types import SimpleNamespace
+
+    from clearance_engine.onboard.pipeline import _takes_rows
+    from clearance_engine.plugins.learned import LearnedLineDetector
+    from clearance_engine.plugins.line_detection import ClassicalLineDetector
+
+    assert _takes_rows(ClassicalLineDetector())
+    # the learned detector's detect(image) has no rows: whole-image detection
+    assert not _takes_rows(SimpleNamespace(detect=LearnedLineDetector.detect))
