@@ -643,7 +643,7 @@ def sim_guidance(profile: str, rig, corridor, ruleset, *, side: str, span_id: st
         raise ClearanceError(f"unknown guidance profile '{profile}' (profiles: {', '.join(SIM_PROFILES)})")
     reg = registry or build_registry()
     bounds = {"max_step_m": gg.RECOMMENDED_MAX_STEP_M, "max_climb_m": gg.RECOMMENDED_MAX_CLIMB_M,
-              "direction_smoothing": SIM_DIRECTION_SMOOTHING}
+              "direction_smoothing": SIM_DIRECTION_SMOOTHING, "hint_weight": SIM_HINT_WEIGHT}
     desc = {"profile": profile, **bounds}
     if profile == "survey":
         section = planlib.section_from_corridor(corridor, span_id, side=side)
@@ -704,6 +704,10 @@ SIM_MIN_TOLERANCE_M = 0.5
 # Each frame set sees 10-15 m of conductor; its plan axis wobbles by a few
 # degrees (one key frame measured 9.9 deg off without smoothing).
 SIM_DIRECTION_SMOOTHING = 0.5
+# The line direction leans half on the span's tower-to-tower direction (the
+# measured heading error was up to 4.5 deg survey / 7.3 deg published on
+# the reconstructed axis alone).
+SIM_HINT_WEIGHT = 0.5
 
 
 def _plan(rig, ruleset, section, diameter_m: float, min_line_width_px: float | None):

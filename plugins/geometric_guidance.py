@@ -160,6 +160,12 @@ class GeometricGuidance:
                        direction kept in the new one (0: each frame set's
                        own axis; a real turn is still followed, with a lag of
                        a few frame sets).
+    hint_weight:       float in [0, 1): share of ``direction_hint_world``'s
+                       plan direction in the line direction (0: the hint
+                       gives the sense of travel only). The runner's hint is
+                       the corridor span's tower-to-tower direction, which
+                       a conductor follows in plan; 10-15 m of reconstructed
+                       line wobble by degrees.
 
     Stateful: remembered direction of travel and side, last good target and
     the count of consecutive bad frame sets (``status`` / ``reason`` hold
@@ -173,7 +179,7 @@ class GeometricGuidance:
                  max_spread_m: float = 10.0,
                  max_turn_deg: float = 20.0, hold_after_frames: int = 3,
                  height_reference: str = "fit", direction_smoothing: float = 0.0,
-                 cluster_gap_m: float = 1.5):
+                 cluster_gap_m: float = 1.5, hint_weight: float = 0.0):
         if not (step_m > 0 and math.isfinite(step_m)):
             raise PluginError(f"geometric guidance: step_m must be > 0, got {step_m}")
         if not (standoff_m > 0 and math.isfinite(standoff_m)):
@@ -198,6 +204,9 @@ class GeometricGuidance:
             raise PluginError(f"geometric guidance: direction_smoothing must be in [0, 1), got "
                               f"{direction_smoothing}")
         self.direction_smoothing = float(direction_smoothing)
+        if not (0.0 <= hint_weight < 1.0):
+            raise PluginError(f"geometric guidance: hint_weight must be in [0, 1), got {hint_weight}")
+        self.hint_weight = float(hint_weight)
         if not cluster_gap_m > 0:
             raise PluginError(f"geometric guidance: cluster_gap_m must be > 0, got {cluster_gap_m}")
         self.cluster_gap_m = float(cluster_gap_m)
@@ -302,6 +311,13 @@ class GeometricGuidance:
                 # the line does not, so the previous direction keeps a share
                 prev = self._direction * math.copysign(1.0, float(d @ self._direction))
                 d = (1.0 - self.direction_smoothing) * d + self.direction_smoothing * prev
+                d = d / np.linalg.norm(d)
+        if self.hint_weight > 0 and hint is not None:
+            h = np.asarray(hint, dtype=np.float64)[:2]
+            if np.all(np.isfinite(h)) and np.hypot(*h) > 1e-9:
+                h = h / np.hypot(*h)
+                h = h * math.copysign(1.0, float(h @ d))
+                d = (1.0 - self.hint_weight) * d + self.hint_weight * h
                 d = d / np.linalg.norm(d)
         s = X @ d
         self._direction = d

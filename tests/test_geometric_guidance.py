@@ -250,3 +250,27 @@ def test_short_stretches_of_phases_far_apart_still_give_the_line_axis():
     pts3 = np.column_stack([np.vstack([a, b]), np.full(len(a) + len(b), 30.0)])
     t = GeometricGuidance().next_target(pts3, np.array([0.0, -25.0, 30.0]))
     assert t is not None and abs(t.line_direction_world[0]) > 0.999
+
+
+def test_hint_weight_leans_the_line_direction_on_the_span_direction():
+    # 12 m of a conductor whose reconstruction turned its axis 6 deg off the span
+    a = math.radians(6.0)
+    s = np.linspace(0.0, 12.0, 25)
+    pts = np.column_stack([s * math.cos(a), s * math.sin(a), np.full_like(s, 30.0)])
+    uav = np.array([0.0, -20.0, 30.0])
+    hint = np.array([1.0, 0.0, 0.0])                 # the span's tower-to-tower direction
+    alone = GeometricGuidance().next_target(pts, uav, hint)
+    lean = GeometricGuidance(hint_weight=0.5).next_target(pts, uav, hint)
+
+    def off_deg(t):
+        d = t.line_direction_world
+        return math.degrees(math.atan2(d[1], d[0]))
+
+    assert off_deg(alone) == pytest.approx(6.0, abs=1e-6)
+    assert off_deg(lean) == pytest.approx(3.0, abs=0.01)      # half-way: the bisector
+    assert lean.heading_world[:2] @ lean.line_direction_world[:2] == pytest.approx(0.0, abs=1e-12)
+    # a reversed hint gives the same axis (the hint's sense is aligned first)
+    back = GeometricGuidance(hint_weight=0.5).next_target(pts, uav, -hint)
+    assert abs(off_deg(back)) == pytest.approx(180.0 - 3.0, abs=0.01)
+    with pytest.raises(PluginError):
+        GeometricGuidance(hint_weight=1.0)
