@@ -5,7 +5,10 @@ Reads ``groundtruth/conductors.csv`` and ``groundtruth/obstacles.csv``
 per-measurement clearance error over measurements with a clearance (MAE,
 95th percentile, bias), the share of measurements lying on a true conductor,
 violating obstacles found as violation tracks (within 2 m in plan), false
-violation tracks, and false `safe` judgements (the worst bug).
+violation tracks (neither near a violating obstacle's minimum nor within
+2 m of a true conductor point whose true clearance breaks its class's rule:
+a wide roof under several conductors has one minimum), and false `safe`
+judgements (the worst bug).
 """
 from __future__ import annotations
 
@@ -37,6 +40,7 @@ class FlightEvaluation:
     found_suspected: list[str] = field(default_factory=list)
     missed: list[str] = field(default_factory=list)
     false_tracks: list[str] = field(default_factory=list)
+    over_true_violation: list[str] = field(default_factory=list)
     false_safe: int = 0
     safe_near_violation: int = 0
 
@@ -107,6 +111,13 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
             obst_ids.append(r[0])
             obst_xy.append(frame.to_world([float(r[3])], [float(r[2])], [0.0])[0, :2])
     tracks = store.tracks(judgement_set)
+    # A track away from its obstacle's minimum (a wide roof under another
+    # conductor) is still right where the truth breaks the rule under it.
+    breaking = np.zeros(len(true_pts), dtype=bool)
+    if ruleset is not None:
+        thr_true = np.array([_threshold(ruleset, c) for c in true_class])
+        breaking = np.isfinite(thr_true) & (true_clear < thr_true)
+    bad_pts = true_pts[breaking]
     matched = set()
     for t in tracks:
         hits = [oid for oid, xy in zip(obst_ids, obst_xy)
@@ -114,6 +125,9 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
         if hits:
             matched.update(hits)
             (ev.found_confirmed if t["status"] == "confirmed" else ev.found_suspected).extend(hits)
+        elif len(bad_pts) and float(np.min(np.linalg.norm(bad_pts - np.asarray(t["point_world"]), axis=1))) \
+                <= found_within_m:
+            ev.over_true_violation.append(t["id"])
         else:
             ev.false_tracks.append(t["id"])
     ev.missed = [o for o in ev.violating_obstacles if o not in matched]
@@ -176,6 +190,8 @@ def format_evaluation(ev: FlightEvaluation) -> str:
         f"  found suspected   {', '.join(ev.found_suspected) or '-'}",
         f"  missed            {', '.join(ev.missed) or '-'}",
         f"false tracks        {len(ev.false_tracks)} {', '.join(ev.false_tracks)}",
+        f"  over a true break {len(ev.over_true_violation)} {', '.join(ev.over_true_violation)} "
+        f"(no obstacle minimum within 2 m, but true conductor points breaking their rule are)",
         f"false safe          {ev.false_safe} (safe where the truth breaks the rule)",
         f"safe near violation {ev.safe_near_violation} (measurements within 2 m of a violating obstacle)",
     ]
