@@ -76,6 +76,13 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
     except (ValueError, IndexError) as exc:
         raise RecordingError(f"{flight_dir / 'groundtruth' / 'conductors.csv'}: bad row: {exc}") from None
 
+    # Where the truth breaks the rule of its own class (one rule lookup per class).
+    breaking = np.zeros(len(true_pts), dtype=bool)
+    if ruleset is not None:
+        by_class = {c: _threshold(ruleset, c) for c in set(true_class)}
+        thr_true = np.array([by_class[c] for c in true_class], dtype=np.float64)
+        breaking = np.isfinite(thr_true) & (true_clear < thr_true)
+
     meas = store.measurements(judgement_set)
     ev = FlightEvaluation(measurements=len(meas))
     if meas:
@@ -93,9 +100,7 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
             ev.clearance_p95_m = float(np.percentile(np.abs(err), 95))
             ev.clearance_bias_m = float(err.mean())
         if ruleset is not None:
-            thr = np.array([_threshold(ruleset, c) for c in true_class[nearest]])
-            breaks = on & np.isfinite(thr) & (true_clear[nearest] < thr)
-            ev.false_safe = int(np.count_nonzero(breaks & (status == SAFE)))
+            ev.false_safe = int(np.count_nonzero(on & breaking[nearest] & (status == SAFE)))
 
     # Obstacles: those below their rule are the violations to find. A track
     # finds one when the obstacle's minimum-clearance point lies within
@@ -113,10 +118,6 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
     tracks = store.tracks(judgement_set)
     # A track away from its obstacle's minimum (a wide roof under another
     # conductor) is still right where the truth breaks the rule under it.
-    breaking = np.zeros(len(true_pts), dtype=bool)
-    if ruleset is not None:
-        thr_true = np.array([_threshold(ruleset, c) for c in true_class])
-        breaking = np.isfinite(thr_true) & (true_clear < thr_true)
     bad_pts = true_pts[breaking]
     matched = set()
     for t in tracks:

@@ -109,11 +109,6 @@ class DesignKeepout:
         self._owner = np.concatenate(owner)
         self._ids = [(c.id, c.span_id) for c in corridor.conductors]
 
-    def distance(self, points_world) -> np.ndarray:
-        """(N,) distance (m) of world points (N, 3) to the nearest tube surface."""
-        p = check_shape(points_world, ["N", 3], "points_world")
-        return np.array([self._nearest(q)[0] for q in p]) - self.allowance_m
-
     def _nearest(self, p) -> tuple[float, int]:
         d = np.linalg.norm(self._pts - p, axis=1)
         i = int(d.argmin())

@@ -234,6 +234,16 @@ def detection_range_m(rig, pair: int, diameter_m: float, min_width_px: float = M
     return f_px * float(diameter_m) / float(min_width_px)
 
 
+def span_conductor_diameter_m(corridor, span_id: str | None = None) -> float:
+    """Diameter (m) of the thickest design conductor of ``span_id`` (default
+    the first span): the phase conductors, which the detector must find."""
+    sid = span_id if span_id is not None else corridor.spans[0].id
+    sizes = [c.diameter_m for c in corridor.conductors if c.span_id == sid]
+    if not sizes:
+        raise PlanError(f"{corridor.source_path or 'corridor'}: span '{sid}' has no conductors")
+    return float(max(sizes))
+
+
 def required_depth_m(ruleset, area: str | None = None) -> float:
     """Largest vertical rule distance plus warning margin (every area unless ``area``)."""
     areas = AREAS if area is None else (area,)

@@ -647,8 +647,7 @@ def sim_guidance(profile: str, rig, corridor, ruleset, *, side: str, span_id: st
     desc = {"profile": profile, **bounds}
     if profile == "survey":
         section = planlib.section_from_corridor(corridor, span_id, side=side)
-        span = corridor.span(span_id) if span_id is not None else corridor.spans[0]
-        diameter = max(c.diameter_m for c in corridor.conductors if c.span_id == span.id)
+        diameter = planlib.span_conductor_diameter_m(corridor, span_id)
         pl = _plan(rig, ruleset, section, diameter, min_line_width_px)
         if not pl.feasible:
             raise ClearanceError(f"--profile survey: this rig cannot fly the survey profile: {pl.reason}")

@@ -78,10 +78,9 @@ def test_target_between_circuits_moves_out_of_both():
     ko = DesignKeepout(c, 20.0, allowance_m=0.0)
     p = axis + np.array([0.0, 0.0, 22.0 - 0.0]) + 0.5 * right   # between L and R, near their height
     p[2] = c.conductor("R").points_world([200.0])[0, 2]
-    d = ko.enforce(p, p)
-    assert d.status in ("pushed", "retreat")
-    if d.status == "pushed":
-        assert _brute_distance(c, d.position_world) >= 20.0 - 1e-3
+    d = ko.enforce(p, p)                           # no move bound: always a push, never a retreat
+    assert d.status == "pushed"
+    assert _brute_distance(c, d.position_world) >= 20.0 - 1e-3
 
 
 def test_a_corridor_without_design_conductors_is_a_clear_error():

@@ -7,41 +7,19 @@ from pathlib import Path
 import click
 
 from ..errors import ClearanceError
-
-
-def _resolve(backend: str):
-    """The named line detector, from the plugin registry (its errors name the
-    backends that are available)."""
-    from ..pluginmanager import build_registry
-
-    return build_registry().create("line_detector", backend)
+from ._maps import write_maps
 
 
 def detect_folder(images: Path, out: Path, backend: str = "classical") -> list[Path]:
     """Write ``<stem>.png`` 8-bit probability maps (0-255, input size) for
     every image of ``images`` into ``out``; returns the written paths."""
-    import cv2
     import numpy as np
 
-    from clearance_engine.plugins.line_eval import list_images, read_image
+    def to_map(det, image, path):
+        prob, _ = det.detect(image)
+        return np.clip(np.rint(np.asarray(prob, np.float64) * 255), 0, 255).astype(np.uint8)
 
-    images, out = Path(images), Path(out)
-    if not images.is_dir():
-        raise ClearanceError(f"{images}: not a folder")
-    paths = list_images(images)
-    if not paths:
-        raise ClearanceError(f"{images}: no images")
-    det = _resolve(backend)
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for p in paths:
-        prob, _ = det.detect(read_image(p))
-        png = np.clip(np.rint(np.asarray(prob, np.float64) * 255), 0, 255).astype(np.uint8)
-        dst = out / f"{p.stem}.png"
-        if not cv2.imwrite(str(dst), png):
-            raise ClearanceError(f"{dst}: cannot write")
-        written.append(dst)
-    return written
+    return write_maps(images, out, "line_detector", backend, to_map)
 
 
 @click.command(name="detect")

@@ -92,10 +92,9 @@ def command(rig_path, standard, rule_profile, voltage_kv, altitude_m, area, corr
         cor = corridor_lib.load_corridor(corridor_path, voltage_kv=voltage_kv)
         section = lib.section_from_corridor(cor, span_id, side)
         if max_range_m is None and min_line_width_px > 0:
-            sid = span_id or cor.spans[0].id
-            diameter = max(c.diameter_m for c in cor.conductors if c.span_id == sid)
             max_range_m = lib.detection_range_m(rig, lines_pair if lines_pair is not None else pair,
-                                                diameter, min_line_width_px)
+                                                lib.span_conductor_diameter_m(cor, span_id),
+                                                min_line_width_px)
         if standard is None:
             standard, rule_profile = cor.standard, rule_profile or cor.profile
     if standard is None:

@@ -8,44 +8,22 @@ from pathlib import Path
 import click
 
 from ..errors import ClearanceError
-
-
-def _resolve(backend: str):
-    """The named ground segmenter, from the plugin registry (its errors name the
-    backends that are available)."""
-    from ..pluginmanager import build_registry
-
-    return build_registry().create("ground_segmenter", backend)
+from ._maps import resolve, write_maps
 
 
 def segment_folder(images: Path, out: Path, backend: str = "classical") -> list[Path]:
     """Write ``<stem>.png`` class-index maps (0 other, 1 tree, 2 building,
     3 road, 4 river; 255 sky / none where a backend says so), input size, for
     every image of ``images`` into ``out``; returns the written paths."""
-    import cv2
     import numpy as np
 
-    from clearance_engine.plugins.seg_eval import list_images, read_image
+    def to_map(seg, image, path):
+        classes = np.asarray(seg.segment(image))
+        if classes.shape != image.shape[:2]:
+            raise ClearanceError(f"{backend}: returned shape {classes.shape} for {path.name} of {image.shape[:2]}")
+        return classes.astype(np.uint8)
 
-    images, out = Path(images), Path(out)
-    if not images.is_dir():
-        raise ClearanceError(f"{images}: not a folder")
-    paths = list_images(images)
-    if not paths:
-        raise ClearanceError(f"{images}: no images")
-    seg = _resolve(backend)
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for p in paths:
-        img = read_image(p)
-        classes = np.asarray(seg.segment(img))
-        if classes.shape != img.shape[:2]:
-            raise ClearanceError(f"{backend}: returned shape {classes.shape} for {p.name} of {img.shape[:2]}")
-        dst = out / f"{p.stem}.png"
-        if not cv2.imwrite(str(dst), classes.astype(np.uint8)):
-            raise ClearanceError(f"{dst}: cannot write")
-        written.append(dst)
-    return written
+    return write_maps(images, out, "ground_segmenter", backend, to_map)
 
 
 @click.command(name="segment")
@@ -80,7 +58,7 @@ def eval_segmentation(dataset: Path, backends: tuple[str, ...], limit: int | Non
     samples = list(seg_eval.iter_dataset(dataset, limit))
     if not samples:
         raise ClearanceError(f"{dataset}: no images with class maps")
-    rows = {b: seg_eval.evaluate(_resolve(b), samples) for b in backends}
+    rows = {b: seg_eval.evaluate(resolve("ground_segmenter", b), samples) for b in backends}
     if as_json:
         click.echo(json.dumps({"dataset": str(dataset), "kind": kind, "images": len(samples),
                                "backends": {b: r.as_dict() for b, r in rows.items()}}, indent=2))
