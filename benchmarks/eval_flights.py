@@ -12,6 +12,10 @@ Targets (issue 4), over measurements with a clearance: MAE <= 0.15 m, p95 <=
 0.4 m, >= 95 % on a true conductor; survey: every violating obstacle
 confirmed; published: none judged safe near a violating obstacle; no false
 violation track.
+
+MAE / p95 m: against the truth directly below (groundtruth/conductors.csv);
+MAE@r / p95@r: against the judge's measurand, the highest true surface within
+its support radius (groundtruth/support.csv; nan for a flight without it).
 """
 from __future__ import annotations
 
@@ -50,7 +54,7 @@ def main(argv=None) -> int:
     config = PipelineConfig() if args.ground_scale is None else PipelineConfig(ground_scale=args.ground_scale)
 
     head = (f"{'flight':<26} {'meas':>5} {'w/clr':>5} {'on-cond%':>8} {'MAE m':>6} {'p95 m':>6} "
-            f"{'bias m':>7} {'violating':>9} {'confirmed':>9} {'suspected':>9} {'false trk':>9} {'false safe':>10} "
+            f"{'bias m':>7} {'MAE@r m':>7} {'p95@r m':>7} {'violating':>9} {'confirmed':>9} {'suspected':>9} {'false trk':>9} {'false safe':>10} "
             f"{'safe near':>9} {'s/frame':>7}")
     print(head)
     stages = []
@@ -63,6 +67,7 @@ def main(argv=None) -> int:
         lat = summary.total_latency_s.get("median", float("nan"))
         print(f"{name:<26} {ev.measurements:>5} {ev.with_clearance:>5} {ev.on_true_conductor_pct:>8.1f} "
               f"{ev.clearance_mae_m:>6.3f} {ev.clearance_p95_m:>6.3f} {ev.clearance_bias_m:>+7.3f} "
+              f"{ev.support_mae_m:>7.3f} {ev.support_p95_m:>7.3f} "
               f"{len(ev.violating_obstacles):>9} {len(ev.found_confirmed):>9} {len(ev.found_suspected):>9} "
               f"{len(ev.false_tracks):>9} "
               f"{ev.false_safe:>10} {ev.safe_near_violation:>9} {lat:>7.2f}", flush=True)

@@ -3,7 +3,11 @@
 Reads ``groundtruth/conductors.csv`` and ``groundtruth/obstacles.csv``
 (../shared/docs/recording-format.md) and the findings store, and reports:
 per-measurement clearance error over measurements with a clearance (MAE,
-95th percentile, bias), the share of measurements lying on a true conductor,
+95th percentile, bias) against the truth directly below, and, where the
+flight has ``groundtruth/support.csv`` (the simulator writes it), against
+the judge's own measurand: the highest true surface within the run's
+support radius of the true conductor point (judge.JudgeParams; at a crown
+rim the two differ by metres, see docs/RESULTS.md); the share of measurements lying on a true conductor,
 violating obstacles found as violation tracks (within 2 m in plan), false
 violation tracks (neither near a violating obstacle's minimum nor within
 2 m of a true conductor point whose true clearance breaks its class's rule:
@@ -25,6 +29,8 @@ from .records import SAFE
 CONDUCTORS_HEADER = ("#conductor_id", "span_id", "latitude [deg]", "longitude [deg]", "altitude [m]",
                      "ground_altitude [m]", "ground_class", "clearance [m]")
 OBSTACLES_HEADER = ("#obstacle_id", "class", "latitude [deg]", "longitude [deg]", "min_clearance [m]")
+SUPPORT_HEADER = ("#conductor_id", "span_id", "latitude [deg]", "longitude [deg]", "altitude [m]",
+                  "support_radius [m]", "ground_altitude [m]", "ground_class", "clearance [m]")
 
 
 @dataclass
@@ -35,6 +41,11 @@ class FlightEvaluation:
     clearance_mae_m: float = float("nan")
     clearance_p95_m: float = float("nan")
     clearance_bias_m: float = float("nan")
+    # against the highest true surface within the judge's support radius
+    support_radius_m: float = float("nan")
+    support_mae_m: float = float("nan")
+    support_p95_m: float = float("nan")
+    support_bias_m: float = float("nan")
     violating_obstacles: list[str] = field(default_factory=list)
     found_confirmed: list[str] = field(default_factory=list)
     found_suspected: list[str] = field(default_factory=list)
@@ -99,6 +110,16 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
             ev.clearance_mae_m = float(np.abs(err).mean())
             ev.clearance_p95_m = float(np.percentile(np.abs(err), 95))
             ev.clearance_bias_m = float(err.mean())
+            radius = _support_radius(store, runs[0]["id"])
+            support = _support_truth(flight_dir, gt, radius)
+            if support is not None:
+                err_s = clear[ok] - support[nearest[ok]]
+                err_s = err_s[np.isfinite(err_s)]
+                ev.support_radius_m = radius
+                if err_s.size:
+                    ev.support_mae_m = float(np.abs(err_s).mean())
+                    ev.support_p95_m = float(np.percentile(np.abs(err_s), 95))
+                    ev.support_bias_m = float(err_s.mean())
         if ruleset is not None:
             ev.false_safe = int(np.count_nonzero(on & breaking[nearest] & (status == SAFE)))
 
@@ -138,6 +159,31 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
         d_obs = np.min(np.linalg.norm(pts[:, None, :2] - np.array(obst_xy)[None], axis=2), axis=1)
         ev.safe_near_violation = int(np.count_nonzero((d_obs <= found_within_m) & (status == SAFE)))
     return ev
+
+
+def _support_radius(store, run_id: int) -> float:
+    """The judge's support radius the run recorded (onboard run manifests), else the default."""
+    from .judge import JudgeParams
+
+    params = store.manifest(run_id).extra.get("judge_params") or {}
+    return float(params.get("support_radius_m", JudgeParams().support_radius_m))
+
+
+def _support_truth(flight_dir: Path, gt: list[list[str]], radius_m: float) -> np.ndarray | None:
+    """(len(gt),) true clearance to the highest surface within ``radius_m``,
+    row for row with conductors.csv; None without support.csv or that radius."""
+    path = flight_dir / "groundtruth" / "support.csv"
+    if not path.is_file():
+        return None
+    rows = [r for r in _read(path, SUPPORT_HEADER) if abs(float(r[5]) - radius_m) < 1e-6]
+    if not rows:
+        return None
+    if len(rows) != len(gt) or any(a[0] != b[0] for a, b in zip(rows, gt)):
+        raise RecordingError(f"{path}: the rows of radius {radius_m:g} m do not follow conductors.csv")
+    try:
+        return np.array([float(r[8]) if r[8].strip() else np.nan for r in rows])
+    except (ValueError, IndexError) as exc:
+        raise RecordingError(f"{path}: bad row: {exc}") from None
 
 
 def _corridor_of(flight_dir: Path):
@@ -185,7 +231,10 @@ def format_evaluation(ev: FlightEvaluation) -> str:
         f"measurements        {ev.measurements} ({ev.with_clearance} with a clearance)",
         f"on a true conductor {ev.on_true_conductor_pct:.1f} % (within 0.5 m)",
         f"clearance error     MAE {ev.clearance_mae_m:.3f} m, p95 {ev.clearance_p95_m:.3f} m, "
-        f"bias {ev.clearance_bias_m:+.3f} m",
+        f"bias {ev.clearance_bias_m:+.3f} m (truth directly below)",
+        f"  judge's measurand MAE {ev.support_mae_m:.3f} m, p95 {ev.support_p95_m:.3f} m, "
+        f"bias {ev.support_bias_m:+.3f} m (truth: highest surface within {ev.support_radius_m:g} m)"
+        if np.isfinite(ev.support_radius_m) else "  judge's measurand (no groundtruth/support.csv)",
         f"violating obstacles {len(ev.violating_obstacles)}: {', '.join(ev.violating_obstacles) or '-'}",
         f"  found confirmed   {', '.join(ev.found_confirmed) or '-'}",
         f"  found suspected   {', '.join(ev.found_suspected) or '-'}",

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from clearance_engine.corridor import load_corridor
 from clearance_engine.evaluation import _track_reaches
@@ -76,3 +77,88 @@ def test_false_tracks_are_those_over_no_true_break(repo_root, tmp_path):
         ev = evaluate_flight(flight, store, rs)
     assert "clear" in ev.false_tracks
     assert "over" in ev.over_true_violation and "over" not in ev.false_tracks
+
+
+def test_support_truth_is_the_highest_surface_within_the_radius():
+    """groundtruth/support.csv's measurand: at a crown rim the surface directly
+    below and the highest one within the judge's radius differ by metres."""
+    from clearance_engine.fixtures.world import TREE, Tree, build_world
+
+    world = build_world("farmland", 0)
+    tree = next(ob for ob in world.obstacles() if isinstance(ob, Tree))
+    above = tree.top_z + 5.0
+    centre = np.array([[tree.x, tree.y, above]])
+    top, cls = world.support_top(centre, 0.5)
+    assert top[0] == pytest.approx(tree.top_z, abs=0.01) and cls[0] == TREE
+    # 0.3 m outside the crown's outline: nothing of the tree directly below,
+    # the crown 0.2 m inside its outline within 0.5 m
+    rim = np.array([[tree.x + tree.crown_rh + 0.3, tree.y, above]])
+    plumb = world.surface_height(rim[:, 0], rim[:, 1])[0]
+    top, cls = world.support_top(rim, 0.5)
+    assert cls[0] == TREE and top[0] > plumb + 1.0
+    inner = float(tree.height_at(tree.x + tree.crown_rh - 0.2, tree.y))
+    assert top[0] == pytest.approx(inner, abs=0.05)
+    narrow, _ = world.support_top(rim, 0.25)
+    assert narrow[0] == pytest.approx(plumb, abs=0.05)
+    # surfaces above the point are not "below" it: inside the crown, none is
+    inside = np.array([[tree.x, tree.y, tree.crown_z]])
+    assert np.isnan(world.support_top(inside, 0.5)[0][0])
+
+
+def test_eval_flight_scores_the_judges_measurand_when_support_truth_exists(repo_root, tmp_path):
+    import shutil
+
+    from clearance_engine.errors import RecordingError
+    from clearance_engine.evaluation import CONDUCTORS_HEADER, SUPPORT_HEADER, _read, evaluate_flight
+    from clearance_engine.fixtures.sim import write_support_truth
+    from clearance_engine.fixtures.world import build_world
+    from clearance_engine.records import FrameJudgement
+    from clearance_engine.rules import load_ruleset
+    from clearance_engine.store import FindingsStore, RunManifest
+
+    src = repo_root / "fixtures" / "flights" / "farmland-survey-s0"
+    flight = tmp_path / "flight"
+    flight.mkdir()
+    shutil.copy(src / "corridor.yaml", flight / "corridor.yaml")
+    shutil.copytree(src / "groundtruth", flight / "groundtruth", ignore=shutil.ignore_patterns("masks", "classes"))
+    write_support_truth(build_world("farmland", 0), flight / "groundtruth")
+    rows = _read(flight / "groundtruth" / "conductors.csv", CONDUCTORS_HEADER)
+    sup = [r for r in _read(flight / "groundtruth" / "support.csv", SUPPORT_HEADER) if r[5] == "0.5"]
+    assert len(sup) == len(rows)
+    plumb = np.array([float(r[7]) for r in rows])
+    within = np.array([float(r[8]) if r[8] else np.nan for r in sup])
+    assert np.all(within[np.isfinite(within)] <= plumb[np.isfinite(within)] + 1e-3)
+    rim = np.flatnonzero(plumb - within > 1.0)
+    flat = np.flatnonzero(np.abs(plumb - within) < 1e-3)
+    assert len(rim) and len(flat)
+    pick = np.concatenate([rim[:20], flat[:20]])
+
+    corridor = load_corridor(flight / "corridor.yaml")
+    rs = load_ruleset(corridor.standard, corridor.voltage_kv, profile=corridor.profile)
+    pts = corridor.to_world([float(rows[i][3]) for i in pick], [float(rows[i][2]) for i in pick],
+                            [float(rows[i][4]) for i in pick])
+    n = len(pick)
+    clearance = within[pick]                     # a perfect measurement of the measurand
+    judgement = FrameJudgement(
+        frame_ts=1, points_world=pts, conductor_id=np.full(n, None, object), span_id=np.full(n, None, object),
+        chainage_m=np.full(n, np.nan), ground_alt_m=pts[:, 2] - clearance,
+        ground_class=np.full(n, "tree", object), clearance_m=clearance, threshold_m=np.full(n, 3.5),
+        margin_m=np.full(n, 0.5), observed_depth_m=np.zeros(n), status=np.full(n, "unverified", object),
+        rules_id=rs.id)
+    manifest = RunManifest.for_ruleset(rs, plugins=(), corridor_line_id=corridor.line_id,
+                                       corridor_path=str(flight / "corridor.yaml"), corridor_sha256="0" * 64,
+                                       local_crs=corridor.crs_local, software_version="test",
+                                       extra={"judge_params": {"support_radius_m": 0.5}})
+    with FindingsStore(tmp_path / "f.db") as store:
+        run = store.open_run(manifest)
+        store.write_frame(run, judgement)
+        ev = evaluate_flight(flight, store, rs)
+        assert ev.support_radius_m == 0.5
+        assert ev.support_mae_m == pytest.approx(0.0, abs=1e-3)
+        assert ev.clearance_mae_m > 0.5                    # the rim rows, against the plumb truth
+        assert ev.clearance_bias_m < 0.0
+        # rows that do not follow conductors.csv are refused, naming the file
+        text = (flight / "groundtruth" / "support.csv").read_text().splitlines()
+        (flight / "groundtruth" / "support.csv").write_text("\n".join(text[:-1]) + "\n")
+        with pytest.raises(RecordingError, match="support.csv"):
+            evaluate_flight(flight, store, rs)
