@@ -48,7 +48,12 @@ class PipelineConfig:
     sigma) exceeds this steers the guidance but is not measured from (its
     column would stand beside the object below it: on the published
     riverhill flight such lines, 0.52-1.35 m, lay 1.3-2.7 m from the true
-    conductor; kept ones 0.08-0.39 m); conductor_step_m: spacing of the judged points along each fitted
+    conductor; kept ones 0.08-0.39 m); line_direction_allowance_deg: how
+    far a line's plan direction may turn from its design conductor's, before
+    the fragment's own direction uncertainty (Pipeline.plausible_lines; a
+    3 m blowout on a 200 m span turns it by 3.4 deg; measured lines of the
+    9 rendered flights lay 0.0-9.6 deg off, under gates of 15-39 deg; the
+    one across, 2.6 m off the truth, 49 deg); conductor_step_m: spacing of the judged points along each fitted
     conductor; ground_scale: image scale of the ground matching (cost falls
     with its square; the column is still sampled by hundreds of pixels);
     ground_cell_m / ground_cell_min_points: matched ground points are reduced
@@ -93,6 +98,7 @@ class PipelineConfig:
     right_rows_margin_px: int = 24
     line_vertical_gate_m: float = 15.0
     max_line_sigma_m: float = 0.5
+    line_direction_allowance_deg: float = 5.0
     ground_options: dict = field(default_factory=lambda: {"min_depth_m": 10.0, "refine": True,
                                                           "stride_px": 3})
     column: ColumnParams = field(default_factory=ColumnParams)
@@ -268,7 +274,7 @@ class Pipeline:
             if keep.any():
                 world = self.rect_to_world(k, self._pose(fs, k), pts[keep])
                 match = self.match_design(world)
-                ok = self.plausible_lines(match, line_id[keep])
+                ok = self.plausible_lines(match, line_id[keep], world)
                 if ok.any():
                     # coarse lines (metres off in depth) steer the UAV; they do not measure
                     fine = ok & ~coarse[keep]
@@ -387,7 +393,8 @@ class Pipeline:
             match.conductor_id[idx[closer]] = c.id
         return match
 
-    def plausible_lines(self, match: "DesignMatch", line_id: np.ndarray) -> np.ndarray:
+    def plausible_lines(self, match: "DesignMatch", line_id: np.ndarray,
+                        points_world: np.ndarray | None = None) -> np.ndarray:
         """(N,) bool: points of the lines that lie where the corridor has conductors.
 
         A line whose median plan distance to every design conductor exceeds
@@ -395,7 +402,14 @@ class Pipeline:
         off it vertically) is a wrong pairing (a curve found in one view only
         matched to another one), not a conductor: towers fix a conductor's
         plan position to wind swing, while its sag may differ from the design
-        by metres. Without design conductors every line is kept."""
+        by metres. With ``points_world`` (N, 3) a line must also run along
+        the design conductor nearest it in plan: towers fix the plan
+        direction too, up to ``line_direction_allowance_deg``, plus 3 sigma
+        of the fragment's own direction (depth sigma ``max_line_sigma_m``,
+        the most a measured line has, at both ends of its plan length). A
+        line across it has a depth error growing along it (a centre biased
+        in one view on part of the curve). Without design conductors every
+        line is kept."""
         keep = np.ones(len(line_id), dtype=bool)
         if not self.corridor.conductors:
             return keep
@@ -405,7 +419,39 @@ class Pipeline:
             if not (np.median(match.plan_m[sel]) <= cfg.line_plan_gate_m
                     and np.median(match.vertical_m[sel]) <= cfg.line_vertical_gate_m):
                 keep[sel] = False
+            elif points_world is not None and sel.sum() >= 2:
+                angle_deg, length_m = design_angle(self.corridor, points_world[sel])
+                sigma_dir_deg = math.degrees(math.atan2(math.sqrt(2.0) * cfg.max_line_sigma_m,
+                                                        max(length_m, 1e-6)))
+                if angle_deg > cfg.line_direction_allowance_deg + 3.0 * sigma_dir_deg:
+                    keep[sel] = False
         return keep
+
+def design_angle(corridor, points_world: np.ndarray) -> tuple[float, float]:
+    """Plan angle (deg) between one line's points (K, 3) and the design
+    conductor nearest them in plan, and the points' plan length (m)."""
+    xy = points_world[:, :2] - points_world[:, :2].mean(axis=0)
+    _, vecs = np.linalg.eigh(xy.T @ xy)
+    u = vecs[:, -1]
+    length_m = float(np.ptp(xy @ u))
+    where = corridor.locate(points_world)
+    best_plan_m, angle_deg = math.inf, 0.0
+    for c in corridor.conductors:
+        idx = np.flatnonzero(where.span_id == c.span_id)
+        if idx.size < 2:
+            continue
+        ch = where.chainage_m[idx]
+        mid = 0.5 * (float(np.min(ch)) + float(np.max(ch)))
+        # the design direction over at least 1 m of span
+        half = max(0.5 * (float(np.max(ch)) - float(np.min(ch))), 0.5)
+        plan_m = float(np.median(np.hypot(*(c.points_world(ch) - points_world[idx])[:, :2].T)))
+        ends = c.points_world(np.array([mid - half, mid + half]))
+        v = ends[1, :2] - ends[0, :2]
+        nv = float(np.linalg.norm(v))
+        if np.isfinite(plan_m) and plan_m < best_plan_m and nv > 0:
+            best_plan_m = plan_m
+            angle_deg = math.degrees(math.acos(min(1.0, abs(float(u @ v)) / nv)))
+    return angle_deg, length_m
 
 
 def cross_profile(image: np.ndarray, centreline: np.ndarray, band_px: int = 3,

@@ -114,6 +114,13 @@ class EpipolarParams:
                             the row (epipolar) direction are dropped.
     min_depth_m, max_depth_m: depth range searched (disparity range).
     sigma_normal_px:        floor of the centre localisation across a line.
+    unsupported_sigma_normal_px: floor instead where the cross-profile is
+                            empty around the centre (the centre is then the
+                            detector's pixel chain, known to its pixel:
+                            1/sqrt(12) px; its staircase repeats along the
+                            curve, so the disparity model cannot average it:
+                            on the published farmland flight such a line lay
+                            0.72 m off, sigma 0.37 m with the supported floor).
     max_sigma_normal_px:    crossings whose local line fit scatters more than
                             this (a junction, a kink, clutter touching) are
                             dropped.
@@ -146,6 +153,7 @@ class EpipolarParams:
     min_depth_m: float = 2.0
     max_depth_m: float = 1000.0
     sigma_normal_px: float = 0.05
+    unsupported_sigma_normal_px: float = 0.29
     max_sigma_normal_px: float = 0.5
     row_misalignment_px: float = 0.0
     match_tol_px: float = 0.5
@@ -414,6 +422,7 @@ def _junctions(pad: np.ndarray, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
 class _Curve:
     pts: np.ndarray      # (n, 2) float64 integer pixel (x, y), ordered along the curve
     sub: np.ndarray      # (n, 2) float64 sub-pixel centres
+    supported: np.ndarray | None = None   # (n,) bool: the profile has weight at the centre
 
 
 def _order(pts: np.ndarray) -> np.ndarray:
@@ -480,7 +489,8 @@ def _curves(mask: np.ndarray, prob: np.ndarray, min_len: float, p: EpipolarParam
     for pts in pieces:
         if len(pts) < min_len:
             continue
-        out.append(_Curve(pts, _subpixel(pts, prob, p.tangent_half_window)))
+        sub, sup = _subpixel(pts, prob, p.tangent_half_window)
+        out.append(_Curve(pts, sub, sup))
     return out
 
 
@@ -559,13 +569,14 @@ def _vertex(a, c, e):
     return d, okp
 
 
-def _subpixel(pts: np.ndarray, prob: np.ndarray, k: int, half_px: float = 3.0) -> np.ndarray:
+def _subpixel(pts: np.ndarray, prob: np.ndarray, k: int, half_px: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
     """Centres from the profile across the line: the parabola through the
     peak of five samples, then twice the centroid of the profile over
     ``+-half_px`` around that estimate, above the profile's lowest sample (a
     wide or flat-topped profile, a resampled mask or a thick line's
     probability, has no well-defined peak, and its centroid is unbiased
-    for any symmetric shape)."""
+    for any symmetric shape). Also (n,) bool: whether the profile had any
+    weight there (else the centre stays on the pixel chain)."""
     t = _tangents(pts, k)
     nrm = np.column_stack([-t[:, 1], t[:, 0]])
     offs = np.arange(-2, 3, dtype=np.float64)
@@ -585,7 +596,7 @@ def _subpixel(pts: np.ndarray, prob: np.ndarray, k: int, half_px: float = 3.0) -
         sw = wgt.sum(axis=1)
         step = np.where(sw > 1e-9, (wgt * o).sum(axis=1) / np.where(sw > 1e-9, sw, 1.0), 0.0)
         delta = np.clip(delta + np.clip(step, -0.75, 0.75), -2.0, 2.0)
-    return pts + delta[:, None] * nrm
+    return pts + delta[:, None] * nrm, sw > 1e-9
 
 
 # --------------------------------------------------------------------------
@@ -665,8 +676,12 @@ def _crossings(curves: list[_Curve], p: EpipolarParams, shape) -> dict[str, np.n
                 & (np.abs(tau) < 0.5 * hw + 2))
         good &= ((x >= p.border_px) & (x <= shape[1] - 1 - p.border_px)
                  & (y >= p.border_px) & (y <= shape[0] - 1 - p.border_px))
-        # the centre of a quadratic over cnt points: ~ 1.5 sigma / sqrt(cnt)
-        sigma_n = np.sqrt(p.sigma_normal_px ** 2 + 2.25 * rms2 / cnt)
+        # the centre of a quadratic over cnt points: ~ 1.5 sigma / sqrt(cnt);
+        # the floor by the share of centres the cross-profile located
+        sup = cv.supported if cv.supported is not None else np.ones(n, bool)
+        frac = np.where(valid, sup[idc], False).sum(1) / np.maximum(cnt, 1.0)
+        floor2 = frac * p.sigma_normal_px ** 2 + (1.0 - frac) * p.unsupported_sigma_normal_px ** 2
+        sigma_n = np.sqrt(floor2 + 2.25 * rms2 / cnt)
         good &= np.sqrt(rms2) <= p.max_sigma_normal_px
         sigma_x = sigma_n / np.maximum(np.sin(theta), 1e-6)
         cols["curve"].append(np.full(int(good.sum()), ci))

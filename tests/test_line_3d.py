@@ -608,3 +608,25 @@ def test_cross_profile_on_tiles_equals_the_whole_image(tile_px):
     np.testing.assert_array_equal(got, want)
     assert got.max() == 1.0 and (got > 0).mean() < 0.05
     assert not cross_profile(img, np.zeros((H, W), bool)).any()
+
+
+def test_centres_without_profile_support_widen_sigma(side_view):
+    """A centre the cross-profile does not locate stays on the pixel chain:
+    its floor is the pixel's 1/sqrt(12), not the profile's 0.05 px, so the
+    line's depth sigma grows (the pipeline then steers by it, not measures)."""
+    conductors, up, res, _, _, _ = side_view
+    cl, cr, pl, pr = render_pair(conductors, CAL_2000)
+    pts = line_3d._curves(cl, pl, 0.05 * W, line_3d.EpipolarParams())[0].pts
+    _, sup = line_3d._subpixel(pts, pl, 6)
+    assert sup.all()
+    _, sup0 = line_3d._subpixel(pts, np.zeros_like(pl), 6)
+    assert not sup0.any()
+    zero = np.zeros_like(pl)
+    bare = EpipolarLineReconstructor().reconstruct_lines(cl, cr, CAL_2000, zero, zero, up_cam=up)
+    assert len(bare.lines) == len(res.lines)
+    ratio = np.median(bare.sigma_z_m) / np.median(res.sigma_z_m)
+    assert ratio > 2.0
+    # the supported floor reproduces the old sigma: the floor is the only change
+    same = EpipolarLineReconstructor(unsupported_sigma_normal_px=0.05).reconstruct_lines(
+        cl, cr, CAL_2000, zero, zero, up_cam=up)
+    assert np.median(same.sigma_z_m) < np.median(bare.sigma_z_m) / 2.0
