@@ -1,0 +1,100 @@
+"""Where a synthetic flight's clearance error comes from (issue 4).
+
+Runs the flight through `clearance onboard run`'s chain (or reads an existing
+findings store) and splits each measurement's error against the truth
+directly below into parts, using the scene's exact surface (fixtures.world):
+
+    conductor height   measured minus true conductor height
+    conductor plan     plan distance from the measured to the true point
+    definition         the judge's measurand (highest true surface within the
+                       support radius of the true point) minus the surface
+                       directly below it, as a clearance difference
+    plan shift         the same measurand at the measured plan position
+                       minus at the true one (ground height)
+    ground             the measured ground minus the measurand at the measured
+                       plan position (what stereo, cells and the judge add)
+
+    .venv/bin/python benchmarks/error_budget.py /tmp/fl/farmland-survey-1 --scene farmland --seed 1
+
+The scene and seed must be those the flight was rendered from (`clearance sim
+flight --scene S --seed N`).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("flight", type=Path)
+    ap.add_argument("--scene", required=True)
+    ap.add_argument("--seed", type=int, required=True)
+    ap.add_argument("--db", type=Path, help="an existing findings store of this flight (else it is run)")
+    args = ap.parse_args(argv)
+
+    from clearance_engine.corridor import load_corridor
+    from clearance_engine.evaluation import CONDUCTORS_HEADER, _nearest, _read
+    from clearance_engine.fixtures.world import build_world
+    from clearance_engine.judge import JudgeParams
+    from clearance_engine.onboard.run import run_flight
+    from clearance_engine.store import FindingsStore
+
+    db = args.db
+    if db is None:
+        db = Path(tempfile.mkdtemp()) / "findings.db"
+        run_flight(args.flight, db)
+    corridor = load_corridor(args.flight / "corridor.yaml")
+    world = build_world(args.scene, args.seed)
+    radius = JudgeParams().support_radius_m
+
+    def to_scene(points_world):          # corridor frame -> the scene's world frame
+        lonlat = corridor.to_wgs84(points_world)
+        return world.geodetic_to_world(lonlat[:, 1], lonlat[:, 0], lonlat[:, 2])
+
+    gt = _read(args.flight / "groundtruth" / "conductors.csv", CONDUCTORS_HEADER)
+    true_pts = corridor.to_world([float(r[3]) for r in gt], [float(r[2]) for r in gt],
+                                 [float(r[4]) for r in gt])
+    true_clear = np.array([float(r[7]) for r in gt])
+    with FindingsStore(db, create=False) as store:
+        meas = store.measurements(None)
+    pts = np.array([[m["x"], m["y"], m["z"]] for m in meas], dtype=np.float64)
+    clear = np.array([m["clearance_m"] for m in meas], dtype=np.float64)
+    ground_alt = np.array([m["ground_alt_m"] for m in meas], dtype=np.float64)
+    nearest, dist = _nearest(pts, true_pts)
+    ok = np.isfinite(clear) & (dist <= 0.5)
+    if not ok.any():
+        print("no measurement with a clearance on a true conductor")
+        return 1
+    meas_s = to_scene(pts[ok])
+    true_s = to_scene(true_pts[nearest[ok]])
+    ground_s = to_scene(np.column_stack([pts[ok, :2], ground_alt[ok]]))[:, 2]
+    top_true, _ = world.support_top(true_s, radius)
+    top_meas, _ = world.support_top(meas_s, radius)
+
+    err = clear[ok] - true_clear[nearest[ok]]
+    parts = [
+        ("total, against directly below", err),
+        ("total, against the measurand", (meas_s[:, 2] - ground_s) - (true_s[:, 2] - top_true)),
+        ("conductor height", meas_s[:, 2] - true_s[:, 2]),
+        ("conductor plan", np.hypot(*(meas_s[:, :2] - true_s[:, :2]).T)),
+        ("definition (clearance)", (true_s[:, 2] - top_true) - true_clear[nearest[ok]]),
+        ("plan shift (ground)", top_meas - top_true),
+        ("ground (measured - measurand)", ground_s - top_meas),
+    ]
+    print(f"{args.flight.name}: {int(ok.sum())} measurements with a clearance on a true conductor, "
+          f"support radius {radius:g} m")
+    print(f"{'part':<32} {'mean |e|':>9} {'p95 |e|':>9} {'mean':>8} {'median':>8}")
+    for name, e in parts:
+        e = e[np.isfinite(e)]
+        print(f"{name:<32} {np.abs(e).mean():>9.3f} {np.percentile(np.abs(e), 95):>9.3f} "
+              f"{e.mean():>+8.3f} {np.median(e):>+8.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
