@@ -62,6 +62,7 @@ are sub-pixel (keypoint positions).
 """
 from __future__ import annotations
 
+import functools
 import inspect
 import math
 from dataclasses import dataclass
@@ -189,12 +190,39 @@ class _Params:
     min_texture: float
 
 
-def _match_crop(gl: np.ndarray, gr: np.ndarray, p: _Params, pad_left: int, pad_right: int,
-                speckle_area: int) -> tuple[np.ndarray, np.ndarray]:
-    """Checked float32 disparity of one (crop of a) gray pair, and texture_ok.
+def _nan_except(values: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """(H, W) float32: ``values`` where ``keep`` (bool), NaN elsewhere.
 
-    The disparity passed uniqueness, speckle and left-right checks (NaN
-    otherwise); ``texture_ok`` (bool) marks pixels with enough texture.
+    cv2.copyTo under a mask: the same result as np.where(keep, values, nan)
+    without its per-pixel branching (several ms on a half-valid frame)."""
+    out = np.full(values.shape, np.nan, np.float32)
+    return cv2.copyTo(np.ascontiguousarray(values, np.float32), keep.view(np.uint8), out)
+
+
+def _texture_ok(gl: np.ndarray, p: "_Params") -> np.ndarray:
+    """(H, W) bool, pixels whose mean |d/dx| over the block is at least
+    ``min_texture`` (gray levels / px); all True when that is 0."""
+    if p.min_texture <= 0:
+        return np.ones(gl.shape, bool)
+    gx = np.abs(cv2.Sobel(gl, cv2.CV_32F, 1, 0, ksize=3)) / 8.0   # gray levels / px
+    return cv2.blur(gx, (p.block, p.block)) >= p.min_texture
+
+
+def _matchers(p: "_Params"):
+    """The left-view SGBM matcher and its right-view twin (stateless between
+    compute calls, so one pair serves every crop)."""
+    b2 = p.block * p.block
+    left_matcher = cv2.StereoSGBM_create(
+        minDisparity=0, numDisparities=p.n_disp, blockSize=p.block, P1=8 * b2, P2=32 * b2,
+        disp12MaxDiff=-1, uniquenessRatio=p.uniqueness, speckleWindowSize=0, speckleRange=0,
+        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    return left_matcher, cv2.ximgproc.createRightMatcher(left_matcher)
+
+
+def _match_crop(gl: np.ndarray, gr: np.ndarray, p: _Params, pad_left: int, pad_right: int,
+                speckle_area: int, matchers=None) -> np.ndarray:
+    """Checked float32 disparity of one (crop of a) gray pair: NaN where the
+    uniqueness, speckle or left-right check failed.
 
     ``pad_left`` / ``pad_right`` columns of edge replication stand in for the
     context missing beyond the image border; they are cut off again.
@@ -203,34 +231,27 @@ def _match_crop(gl: np.ndarray, gr: np.ndarray, p: _Params, pad_left: int, pad_r
     pad = pad_left
     lp = cv2.copyMakeBorder(gl, 0, 0, pad_left, pad_right, cv2.BORDER_REPLICATE)
     rp = cv2.copyMakeBorder(gr, 0, 0, pad_left, pad_right, cv2.BORDER_REPLICATE)
-    b2 = p.block * p.block
-    left_matcher = cv2.StereoSGBM_create(
-        minDisparity=0, numDisparities=p.n_disp, blockSize=p.block, P1=8 * b2, P2=32 * b2,
-        disp12MaxDiff=-1, uniquenessRatio=p.uniqueness, speckleWindowSize=0, speckleRange=0,
-        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-    right_matcher = cv2.ximgproc.createRightMatcher(left_matcher)
+    left_matcher, right_matcher = matchers if matchers is not None else _matchers(p)
     dl16 = left_matcher.compute(lp, rp)
     dr16 = right_matcher.compute(rp, lp)       # negative disparities of the right view
 
     if speckle_area > 0:
         cv2.filterSpeckles(dl16, -_SUBPIX, speckle_area, int(round(p.speckle_range_px * _SUBPIX)))
-    dl = dl16[:, pad:pad + w].astype(np.float32) / _SUBPIX
-    dl[dl16[:, pad:pad + w] < 0] = np.nan
-    dr = -dr16.astype(np.float32) / _SUBPIX
-    dr[(dr16 > 0) | (dr16 <= -p.n_disp * _SUBPIX)] = np.nan
-
-    # Left-right consistency, looked up at the rounded right-view column.
-    ok = np.isfinite(dl)
-    xr = np.round(np.arange(w)[None, :] + pad - np.where(ok, dl, 0.0)).astype(int)
-    xr = np.clip(xr, 0, dr.shape[1] - 1)
-    back = dr[np.arange(h)[:, None], xr]
-    ok &= np.abs(back - dl) <= p.lr_max_diff_px
-
-    texture_ok = np.ones((h, w), bool)
-    if p.min_texture > 0:
-        gx = np.abs(cv2.Sobel(gl, cv2.CV_32F, 1, 0, ksize=3)) / 8.0   # gray levels / px
-        texture_ok = cv2.blur(gx, (p.block, p.block)) >= p.min_texture
-    return np.where(ok, dl, np.nan).astype(np.float32), texture_ok
+    dl16 = dl16[:, pad:pad + w]
+    # Left-right consistency, looked up at the rounded right-view column, in
+    # OpenCV's 1/16-px integers (exact; no float maps with NaN). x - d_L is
+    # a multiple of 1/16 below 2^12, exact in float32; np.rint rounds half
+    # to even like np.round. Unmatched left pixels (dl16 < 0) look up
+    # anything: they fail the first test.
+    xr = np.rint(np.arange(pad, pad + w, dtype=np.float32) - dl16 * np.float32(1.0 / _SUBPIX))
+    xr = np.clip(xr.astype(np.intp), 0, dr16.shape[1] - 1)
+    back16 = np.take(dr16.ravel(), xr + (np.arange(h) * dr16.shape[1])[:, None])
+    # |d_R - d_L| <= tol with d_R = -back16 / 16 (valid: in (-n_disp, 0]);
+    # the tolerance compares as float32 as it did against float32 maps.
+    tol16 = _SUBPIX * float(np.float32(p.lr_max_diff_px))
+    ok = (dl16 >= 0) & (back16 <= 0) & (back16 > -p.n_disp * _SUBPIX) \
+        & (np.abs(dl16.astype(np.int32) + back16) <= tol16)
+    return _nan_except(dl16.astype(np.float32) / _SUBPIX, ok)
 
 
 def _refine_box(gl: np.ndarray, gr: np.ndarray, disp: np.ndarray, params: "RefineParams") -> np.ndarray:
@@ -310,15 +331,19 @@ def match_dense(left: np.ndarray, right: np.ndarray, *, max_disparity: float,
     # room for windows and SGM paths; padding only where the image ends.
     col_margin = 2 * block + 16
     ctx = p.n_disp + col_margin
+    matchers = _matchers(p)
+    # Texture once on the whole image: a crop's inner pixels lie farther
+    # from its cut than the Sobel + block reach, so their values are the same.
+    texture_ok = _texture_ok(gl, p)
     if roi is None:
         region = np.ones((h, w), bool)
-        checked, texture_ok = _match_crop(gl, gr, p, ctx, ctx, speckle_area)
+        checked = _match_crop(gl, gr, p, ctx, ctx, speckle_area, matchers)
         if refine_params is not None:
             checked = refine_disparity(gl, gr, checked, refine_params)
+        keep = texture_ok
     else:
         region = check_shape(roi, [h, w], "roi", dtype=bool)
         checked = np.full((h, w), np.nan, np.float32)
-        texture_ok = np.zeros((h, w), bool)
         row_margin = block + 8
         step = int(strip_rows) if strip_rows else max(64, h // 8)
         for y0 in range(0, h, step):
@@ -327,22 +352,20 @@ def match_dense(left: np.ndarray, right: np.ndarray, *, max_disparity: float,
             ya, yb = max(0, y0 - row_margin), min(h, y1 + row_margin)
             for x0, x1 in _intervals(cols, gap=2 * ctx):
                 xa, xb = max(0, x0 - ctx), min(w, x1 + ctx)
-                crop, tex = _match_crop(gl[ya:yb, xa:xb], gr[ya:yb, xa:xb], p,
-                                        ctx - (x0 - xa), ctx - (xb - x1), speckle_area)
-                inner = (slice(y0 - ya, y1 - ya), slice(x0 - xa, x1 - xa))
-                checked[y0:y1, x0:x1] = crop[inner]
-                texture_ok[y0:y1, x0:x1] = tex[inner]
+                crop = _match_crop(gl[ya:yb, xa:xb], gr[ya:yb, xa:xb], p,
+                                   ctx - (x0 - xa), ctx - (xb - x1), speckle_area, matchers)
+                checked[y0:y1, x0:x1] = crop[y0 - ya:y1 - ya, x0 - xa:x1 - xa]
         if refine_params is not None:
             # Once over the matched rectangles (not per crop: their margins
             # overlap), before the ROI cut so windows keep their context.
             checked = _refine_box(gl, gr, checked, refine_params)
-        checked[~region] = np.nan
-    strict = np.where(texture_ok, checked, np.nan).astype(np.float32)
+        keep = texture_ok & region
+    strict = _nan_except(checked, keep)
     filled = None
     if fill_holes:
         # Seeds: every checked value; SGM's propagation into weakly textured
         # areas beats a scanline fill there, it is only too weak to be strict.
-        filled = _fill_background(checked, region)
+        filled = _fill_background(_nan_except(checked, region), region)
         filled[~region] = np.nan
         filled = filled.astype(np.float32)
     return DenseResult(strict, filled)
@@ -418,6 +441,16 @@ class RefineParams:
                               "converged_px > 0, 0 < min_valid_frac <= 1, edge_jump_px >= 0")
 
 
+@functools.lru_cache(maxsize=4)
+def _pixel_grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) float32 x and y of every pixel (read-only, kept: a fresh pair
+    per call costs page faults on every frame)."""
+    xs = np.arange(w, dtype=np.float32)[None, :].repeat(h, axis=0)
+    ys = np.arange(h, dtype=np.float32)[:, None].repeat(w, axis=1)
+    xs.flags.writeable = ys.flags.writeable = False
+    return xs, ys
+
+
 def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
                      params: RefineParams = RefineParams()) -> np.ndarray:
     """Sub-pixel refinement of a dense disparity map by 1-D Lucas-Kanade.
@@ -461,40 +494,69 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     R = gr.astype(np.float32)
     k = (params.window_px, params.window_px)
 
-    def box(a):
-        return cv2.boxFilter(a, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    def box(a, dst=None):
+        return cv2.boxFilter(a, -1, k, dst=dst, normalize=False, borderType=cv2.BORDER_CONSTANT)
 
+    # Same arithmetic (operation order included) as the plain expressions in
+    # the comments, in a few reused buffers: fresh frame-sized temporaries
+    # cost page faults that outweigh the arithmetic itself.
+    tmp = np.empty((h, w), np.float32)
     wv = valid.astype(np.float32)
     n = box(wv)
     n_safe = np.maximum(n, 1.0)
     # The left view's gradient (central differences) stands in for the warped
     # right one's: the window sums of g then stay fixed over the iterations.
-    g = cv2.Sobel(L, cv2.CV_32F, 1, 0, ksize=1, scale=0.5) * wv
+    g = cv2.Sobel(L, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
+    g *= wv
     s_g = box(g)
-    gg = box(g * g) - s_g * s_g / n_safe
-    inv_gg = np.where(gg > 0, 1.0 / np.maximum(gg, 1e-12), 0.0).astype(np.float32)
-    start = np.where(valid, d0, 0.0).astype(np.float32)
+    # gg = box(g * g) - s_g * s_g / n_safe
+    gg = box(np.multiply(g, g, out=tmp))
+    np.multiply(s_g, s_g, out=tmp)
+    tmp /= n_safe
+    gg -= tmp
+    # 1 / gg where gg > 0, else 0: the reciprocal is finite, so multiplying
+    # by the mask is exact (and cheaper than np.where)
+    inv_gg = np.maximum(gg, 1e-12)
+    np.divide(1.0, inv_gg, out=inv_gg)
+    inv_gg *= gg > 0
+    start = cv2.copyTo(d0, valid.view(np.uint8), np.zeros((h, w), np.float32))
     d = start.copy()
-    map_x0 = np.arange(w, dtype=np.float32)[None, :].repeat(h, axis=0)
-    map_y = np.arange(h, dtype=np.float32)[:, None].repeat(w, axis=1)
+    map_x0, map_y = _pixel_grid(h, w)
+    map_x, rw, a, ga = (np.empty((h, w), np.float32) for _ in range(4))
     step = np.zeros((h, w), np.float32)
     for _ in range(params.iterations):
         # Bilinear warp: measured on the rendered flights it leaves less
         # residual bias by fractional disparity than bicubic (0.01 vs 0.035 px).
-        rw = cv2.remap(R, map_x0 - d, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        a = (rw - L + g * d) * wv
-        ga = box(g * a) - s_g * box(a) / n_safe
-        step = np.clip(ga * inv_gg - d, -params.max_shift_px, params.max_shift_px) * wv
-        d = d + step
-    rms_gradient = np.sqrt(np.maximum(gg, 0.0) / n_safe)
+        np.subtract(map_x0, d, out=map_x)
+        rw = cv2.remap(R, map_x, map_y, cv2.INTER_LINEAR, dst=rw, borderMode=cv2.BORDER_REPLICATE)
+        # a = (rw - L + g * d) * wv
+        np.subtract(rw, L, out=a)
+        a += np.multiply(g, d, out=tmp)
+        a *= wv
+        # ga = box(g * a) - s_g * box(a) / n_safe
+        ga = box(np.multiply(g, a, out=tmp), dst=ga)
+        tmp = box(a, dst=tmp)
+        tmp *= s_g
+        tmp /= n_safe
+        ga -= tmp
+        # step = clip(ga * inv_gg - d, -max_shift, max_shift) * wv; d = d + step
+        np.multiply(ga, inv_gg, out=step)
+        step -= d
+        np.clip(step, -params.max_shift_px, params.max_shift_px, out=step)
+        step *= wv
+        d += step
+    rms_gradient = np.sqrt(np.divide(np.maximum(gg, 0.0, out=tmp), n_safe, out=tmp), out=tmp)
     signal = valid & (n >= params.min_valid_frac * params.window_px ** 2) \
         & (rms_gradient >= params.min_gradient)
     if params.edge_jump_px > 0:
         # A window across a depth edge mixes two surfaces: leave those alone.
-        signal &= ~np.isnan(drop_disparity_edges(d0, params.edge_jump_px, params.window_px // 2))
+        near = _near_jumps(d0, params.edge_jump_px, params.window_px // 2)
+        if near is not None:
+            signal &= near == 0
     diverged = signal & (np.abs(d - start) > params.max_shift_px)
     refined = signal & ~diverged & (np.abs(step) <= params.converged_px)
-    return np.where(refined, d, np.where(valid & ~diverged, d0, np.nan)).astype(np.float32)
+    out = _nan_except(d0, valid & ~diverged)
+    return cv2.copyTo(d, refined.view(np.uint8), out)
 
 
 def plumb_line_roi(shape: tuple[int, ...], points_cam: np.ndarray, down_cam: np.ndarray,
@@ -699,6 +761,15 @@ def drop_disparity_edges(disp: np.ndarray, jump_px: float, margin_px: int) -> np
     A jump: the disparities of two valid pixels 2 px apart (in x or y) differ
     by more than ``jump_px``. NaN (unmatched) neighbours are no jump."""
     d = np.asarray(disp, dtype=np.float32)
+    near = _near_jumps(d, jump_px, margin_px)
+    if near is None:
+        return d
+    return _nan_except(d, near == 0)
+
+
+def _near_jumps(d: np.ndarray, jump_px: float, margin_px: int) -> np.ndarray | None:
+    """(H, W) uint8, 1 within ``margin_px`` of a jump (see
+    :func:`drop_disparity_edges`) of the float32 map ``d``; None: no jump."""
     jump = np.zeros(d.shape, bool)
     with np.errstate(invalid="ignore"):
         dx = np.abs(d[:, 2:] - d[:, :-2]) > jump_px
@@ -706,10 +777,9 @@ def drop_disparity_edges(disp: np.ndarray, jump_px: float, margin_px: int) -> np
     jump[:, 1:-1] |= dx
     jump[1:-1, :] |= dy
     if not jump.any():
-        return d
+        return None
     k = 2 * int(margin_px) + 1
-    near = cv2.dilate(jump.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
-    return np.where(near, np.nan, d).astype(np.float32)
+    return cv2.dilate(jump.view(np.uint8), np.ones((k, k), np.uint8))
 
 
 class SgbmGroundReconstructor:
@@ -769,12 +839,14 @@ class SgbmGroundReconstructor:
         disp = self.disparity(image_left, image_right, calibration, roi)
         if self.edge_margin_px > 0:
             disp = drop_disparity_edges(disp, self.edge_jump_px, self.edge_margin_px)
+        # Only the stride grid is triangulated: test it alone (row-major
+        # order on the grid is the full image's order of those pixels).
         s = self.stride_px
-        sub = np.zeros(disp.shape, bool)
-        sub[::s, ::s] = True
-        ys, xs = np.nonzero(sub & np.isfinite(disp) & (disp > 0))
-        pts = _triangulate(xs.astype(np.float64), ys.astype(np.float64),
-                           disp[ys, xs].astype(np.float64), calibration)
+        grid = disp[::s, ::s]
+        ys, xs = np.nonzero(np.isfinite(grid) & (grid > 0))
+        d = grid[ys, xs].astype(np.float64)
+        ys, xs = ys * s, xs * s
+        pts = _triangulate(xs.astype(np.float64), ys.astype(np.float64), d, calibration)
         return pts, classes[ys, xs]
 
 

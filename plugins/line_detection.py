@@ -160,27 +160,48 @@ def _check_image(image: np.ndarray) -> None:
                          f"{getattr(image, 'shape', None)} {getattr(image, 'dtype', None)}")
 
 
-def _scale_response(g: np.ndarray, s: float, edge_weight: float, dark_only: bool):
+class _Work:
+    """Scratch arrays for the filters of one scale: its temporaries are
+    written into these (dst=) instead of each op allocating its own. Fewer
+    fresh frame-sized arrays mean fewer page faults (measured: 7k -> 1-4k
+    minor faults per detection); they are not kept beyond the scale, as a
+    larger peak of live memory costs faults again when the heap is trimmed."""
+
+    def __init__(self, shape: tuple[int, int]):
+        self.blur, self.gx, self.gy, self.h = (np.empty(shape, np.float32) for _ in range(4))
+        self.mask, self.mask2 = np.empty(shape, np.uint8), np.empty(shape, np.uint8)
+
+
+def _scale_response(g: np.ndarray, s: float, edge_weight: float, dark_only: bool,
+                    work: _Work | None = None):
     """Dark and bright line response of one scale on image ``g`` (already at
     the resolution where ``s`` px is the scale): ``(dark, bright, dxx, dxy,
-    dyy)``, (H, W) float32 each."""
-    g = cv2.GaussianBlur(g, (0, 0), s)
+    dyy)``, (H, W) float32 each; ``bright`` lives in ``work.blur``.
+
+    Temporaries are written in place (dst=) into ``work``; element-wise cv2
+    ops allow dst to alias a source. The values are those of the plain
+    expressions in the comments."""
+    work = work if work is not None else _Work(g.shape)
+    g = cv2.GaussianBlur(g, (0, 0), s, dst=work.blur)
     # 3x3 Sobel kernels are 4x (second) and 8x (first) the derivatives
     dxx = cv2.Sobel(g, cv2.CV_32F, 2, 0, ksize=3, scale=0.25)
     dyy = cv2.Sobel(g, cv2.CV_32F, 0, 2, ksize=3, scale=0.25)
     dxy = cv2.Sobel(g, cv2.CV_32F, 1, 1, ksize=3, scale=0.25)
-    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, dst=work.gx, ksize=3, scale=0.125)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, dst=work.gy, ksize=3, scale=0.125)
     # eigenvalues h +- disc: the larger magnitude one is h + sign(h) disc,
     # so |l_big| - |l_small| = 2 min(|h|, disc), of the sign of h
-    h = cv2.add(dxx, dyy)                                   # 2 h
-    disc = cv2.magnitude(cv2.subtract(dxx, dyy), 2.0 * dxy)  # 2 disc
-    r = cv2.min(cv2.absdiff(h, 0.0), disc)
-    r = cv2.scaleAdd(cv2.magnitude(gx, gy), -edge_weight * s / (s * s), r)
-    r = cv2.max(r, 0.0)
+    h = cv2.add(dxx, dyy, dst=work.h)                       # 2 h
+    grad = cv2.magnitude(gx, gy, gx)                        # |grad|
+    # disc = magnitude(dxx - dyy, 2 dxy): 2 disc
+    disc = cv2.magnitude(cv2.subtract(dxx, dyy, dst=gy), np.multiply(dxy, 2.0, out=g), gy)
+    r = cv2.min(cv2.absdiff(h, 0.0, dst=g), disc, dst=g)
+    r = cv2.scaleAdd(grad, -edge_weight * s / (s * s), r, dst=r)
+    r = cv2.max(r, 0.0, dst=r)
     r *= np.float32(s * s)
-    dark = cv2.copyTo(r, cv2.compare(h, 0.0, cv2.CMP_GT))   # dark line: curves up across
-    bright = None if dark_only else cv2.subtract(r, dark)
+    # dark line: curves up across
+    dark = cv2.copyTo(r, cv2.compare(h, 0.0, cv2.CMP_GT, dst=work.mask))
+    bright = None if dark_only else cv2.subtract(r, dark, dst=r)
     return dark, bright, dxx, dxy, dyy
 
 
@@ -242,7 +263,8 @@ def _ridge_parts(gray: np.ndarray, sigmas: tuple[float, ...], edge_weight: float
             f, src, s_here = 2, half, math.sqrt(s * s - 1.0 / 3.0) / 2
         else:
             f, src, s_here = 1, gray, s
-        dark, bright, dxx, dxy, dyy = _scale_response(src, s_here, edge_weight, dark_only)
+        wk = _Work(src.shape)
+        dark, bright, dxx, dxy, dyy = _scale_response(src, s_here, edge_weight, dark_only, wk)
         # a line's flanks curve the other way (side lobes, ~0.45 of the
         # peak): a response counts only where the opposite polarity is not
         # stronger nearby (square window: separable, fast)
@@ -251,11 +273,19 @@ def _ridge_parts(gray: np.ndarray, sigmas: tuple[float, ...], edge_weight: float
         else:
             rad = int(math.ceil(2 * s_here + 1))
             ker = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * rad + 1, 2 * rad + 1))
-            r = cv2.max(cv2.copyTo(dark, cv2.compare(dark, cv2.dilate(bright, ker), cv2.CMP_GE)),
-                        cv2.copyTo(bright, cv2.compare(bright, cv2.dilate(dark, ker), cv2.CMP_GE)))
+            # r = max(dark where dark >= dilate(bright), bright where
+            # bright >= dilate(dark)), the dilations sharing one buffer
+            near = cv2.dilate(bright, ker, dst=wk.gx)
+            dark_wins = cv2.compare(dark, near, cv2.CMP_GE, dst=wk.mask)
+            near = cv2.dilate(dark, ker, dst=near)
+            bright_wins = cv2.compare(bright, near, cv2.CMP_GE, dst=wk.mask2)
+            near.fill(0)
+            wk.h.fill(0)
+            r = cv2.max(cv2.copyTo(dark, dark_wins, wk.h), cv2.copyTo(bright, bright_wins, near),
+                        dst=dark)
         if f != 1:
             r = cv2.resize(r, (W, H), interpolation=cv2.INTER_LINEAR)
-        best = cv2.max(best, r)
+        best = cv2.max(best, r, dst=best)
         per_scale.append(r)
         levels.append((f, dxx, dxy, dyy))
     return _Ridge(best, per_scale, levels, sigmas)
@@ -312,11 +342,18 @@ def coherence(gray: np.ndarray, sigma_int: float) -> np.ndarray:
     gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
     size = ((W + 1) // 2, (H + 1) // 2)
     s = math.sqrt(max(sigma_int * sigma_int - 1.0 / 3.0, 0.25)) / 2
-    j = [cv2.GaussianBlur(cv2.resize(a, size, interpolation=cv2.INTER_AREA), (0, 0), s)
-         for a in (gx * gx, gy * gy, gx * gy)]
-    num = cv2.magnitude(j[0] - j[1], 2.0 * j[2])
-    coh = num / (j[0] + j[1] + 1e-6)
-    return cv2.resize(coh, (W, H), interpolation=cv2.INTER_LINEAR)
+    # the products share one full-resolution buffer (fresh frame-sized
+    # arrays cost page faults); the values are the plain expressions'
+    prod = np.empty_like(gx)
+    j = [cv2.GaussianBlur(cv2.resize(np.multiply(a, b, out=prod), size,
+                                     interpolation=cv2.INTER_AREA), (0, 0), s)
+         for a, b in ((gx, gx), (gy, gy), (gx, gy))]
+    # coh = magnitude(j0 - j1, 2 j2) / (j0 + j1 + 1e-6)
+    num = cv2.magnitude(cv2.subtract(j[0], j[1]), np.multiply(j[2], 2.0, out=j[2]))
+    den = np.add(j[0], j[1], out=j[0])
+    den += np.float32(1e-6)
+    coh = np.divide(num, den, out=num)
+    return cv2.resize(coh, (W, H), dst=gx, interpolation=cv2.INTER_LINEAR)
 
 
 def ridge_nms(response: np.ndarray, normal: np.ndarray, threshold: float,
@@ -550,6 +587,11 @@ class ClassicalLineDetector:
         prob, centre = render(lines, shape, self.params.centre_confidence)
         if rows is not None:
             off = ~np.asarray(rows, bool)
+            # Rows where nothing was drawn are zero already: writing zeros
+            # there would fault in every page of the lazily zeroed maps.
+            lo, hi = _drawn_rows(lines, shape[0])
+            off[:lo] = False
+            off[hi:] = False
             prob[off] = 0.0
             centre[off] = False
         return prob, centre
@@ -644,8 +686,11 @@ class ClassicalLineDetector:
             # conductors are bare metal, achromatic: against foliage or soil
             # of similar brightness they still are a low-chroma line
             b_, g_, r_ = cv2.split(img)
-            chroma = cv2.subtract(cv2.max(cv2.max(b_, g_), r_), cv2.min(cv2.min(b_, g_), r_))
-            chroma = chroma.astype(np.float32) * np.float32(p.chroma_weight)
+            # max(b, g, r) - min(b, g, r), in place after the first max
+            hi = cv2.max(cv2.max(b_, g_), r_)
+            lo = cv2.min(cv2.min(b_, g_, dst=b_), r_, dst=b_)
+            chroma = cv2.subtract(hi, lo, dst=hi).astype(np.float32)
+            chroma *= np.float32(p.chroma_weight)
             rc = _ridge_parts(chroma, sigmas, p.edge_weight, dark_only=True)
             rc.response *= coherence(chroma, p.coherence_px * k)
             resp = cv2.max(rd.response, rc.response)
@@ -719,6 +764,18 @@ class ClassicalLineDetector:
             conf = min(frac / p.full_length, 1.0) * par * con
             out.append(DetectedLine(poly, max(hw, p.min_half_width_px * k), float(conf), ang))
         return _suppress_duplicates(out, math.radians(p.merge_angle_deg), 1.0 * k)
+
+
+def _drawn_rows(lines: list[DetectedLine], height: int) -> tuple[int, int]:
+    """[lo, hi): rows that :func:`render` can draw on for ``lines`` (their
+    rounded vertices' rows widened by a full band thickness + 2 px)."""
+    if not lines:
+        return 0, 0
+    ys = np.concatenate([ln.points_px[:, 1] for ln in lines])
+    if not np.all(np.isfinite(ys)):
+        return 0, height
+    pad = max(max(int(round(2 * ln.half_width_px)), 1) for ln in lines) + 2
+    return max(0, int(np.rint(ys.min())) - pad), min(height, int(np.rint(ys.max())) + pad + 1)
 
 
 def render(lines: list[DetectedLine], shape: tuple[int, int], centre_confidence: float = 0.5
