@@ -40,9 +40,10 @@ def main(argv=None) -> int:
     from clearance_engine.evaluation import evaluate_flight
     from clearance_engine.fixtures.sim import cached_flight
     from clearance_engine.onboard.pipeline import PipelineConfig
-    from clearance_engine.onboard.run import resolve_rules, run_flight
+    from clearance_engine.onboard.run import keep_heap_warm, resolve_rules, run_flight
     from clearance_engine.store import FindingsStore
 
+    keep_heap_warm()                      # as `clearance onboard run` does
     flights = [(Path(d).name, Path(d)) for d in args.dir]
     specs = args.specs or ([] if args.dir else list(DEFAULT))
     for spec in specs:

@@ -68,6 +68,37 @@ from .flight import open_flight
 from .pipeline import STAGES, Pipeline, PipelineConfig
 from .sources import RecordedFlightSource, SimSource
 
+# glibc mallopt parameters (malloc.h) and the values keep_heap_warm sets.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+HEAP_MMAP_THRESHOLD_B = 64 << 20
+HEAP_TRIM_THRESHOLD_B = 256 << 20
+
+
+def keep_heap_warm() -> bool:
+    """Let glibc's heap keep the frame-sized arrays it frees (process-wide).
+
+    Every stage allocates fresh multi-MB arrays per frame set; by default
+    glibc maps each from the kernel and hands it back when freed, so the
+    next frame set faults in every page again. Served from a heap that is
+    not trimmed below 256 MB, they are reused warm. Measured on three survey
+    flights, three alternated rounds: eval wall 25.3 -> 22.9 s (-10 %),
+    peak RSS +60-90 MB (docs/RESULTS.md). Returns False where the C library
+    is not glibc (nothing changed)."""
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name) if name else None
+        mallopt = libc.mallopt if libc is not None else None
+    except (OSError, AttributeError):
+        return False
+    if mallopt is None:
+        return False
+    ok = mallopt(_M_MMAP_THRESHOLD, HEAP_MMAP_THRESHOLD_B) == 1
+    return bool(mallopt(_M_TRIM_THRESHOLD, HEAP_TRIM_THRESHOLD_B) == 1 and ok)
+
+
 # Frame sets waiting between the reader and processing: about a second of
 # cameras at 5 Hz; with drop_stale, older ones are dropped first.
 DEFAULT_QUEUE_SIZE = 4

@@ -329,3 +329,36 @@ def _run_end(db):
         return tuple(conn.execute("SELECT ended_at, end_reason FROM runs ORDER BY id DESC").fetchone())
     finally:
         conn.close()
+
+
+_FAULTS_SCRIPT = """
+import resource, sys
+import numpy as np
+if sys.argv[1] == "warm":
+    from clearance_engine.onboard.run import keep_heap_warm
+    assert keep_heap_warm()
+np.ones(5 << 20)                       # imports and first use settle
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(10):
+    a = np.ones(5 << 20)               # 40 MB: above glibc's default mmap threshold cap (32 MB)
+    del a
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc only")
+def test_warm_heap_reuses_freed_frame_sized_arrays():
+    """keep_heap_warm: a freed 40 MB array is reused without faulting its
+    pages in again (by default glibc unmaps it and the next one faults)."""
+    import subprocess
+
+    def faults(mode):
+        out = subprocess.run([sys.executable, "-c", _FAULTS_SCRIPT, mode], capture_output=True, text=True,
+                             check=True)
+        return int(out.stdout.split()[-1])
+
+    plain, warm = faults("plain"), faults("warm")
+    # plain: every array faulted in again (numpy asks for huge pages where
+    # the kernel allows, so fewer faults than 4 KB pages; 5321 here)
+    assert plain > 500
+    assert warm <= plain // 10

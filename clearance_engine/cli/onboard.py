@@ -83,8 +83,9 @@ def run(ctx, source, db_path, corridor_path, standard, voltage_kv, rule_profile,
     from pathlib import Path
 
     from ..onboard.pipeline import PipelineConfig
-    from ..onboard.run import StatusLine, run_flight, run_sim
+    from ..onboard.run import StatusLine, keep_heap_warm, run_flight, run_sim
 
+    keep_heap_warm()
     config = PipelineConfig(line_pairs=_pairs(line_pairs))
     status = None if (as_json or quiet) else StatusLine()
     if source == SIM:
