@@ -38,7 +38,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from clearance_engine.corridor import load_corridor
-    from clearance_engine.evaluation import CONDUCTORS_HEADER, _nearest, _read
+    from clearance_engine.evaluation import _nearest, true_conductors
     from clearance_engine.fixtures.world import build_world
     from clearance_engine.judge import JudgeParams
     from clearance_engine.onboard.run import run_flight
@@ -56,10 +56,7 @@ def main(argv=None) -> int:
         lonlat = corridor.to_wgs84(points_world)
         return world.geodetic_to_world(lonlat[:, 1], lonlat[:, 0], lonlat[:, 2])
 
-    gt = _read(args.flight / "groundtruth" / "conductors.csv", CONDUCTORS_HEADER)
-    true_pts = corridor.to_world([float(r[3]) for r in gt], [float(r[2]) for r in gt],
-                                 [float(r[4]) for r in gt])
-    true_clear = np.array([float(r[7]) for r in gt])
+    _, true_pts, true_clear, _ = true_conductors(args.flight, corridor.to_world)
     with FindingsStore(db, create=False) as store:
         meas = store.measurements(None)
     pts = np.array([[m["x"], m["y"], m["z"]] for m in meas], dtype=np.float64)

@@ -34,6 +34,8 @@ def main(argv=None) -> int:
     ap.add_argument("--dir", action="append", default=[], help="an existing flight folder")
     ap.add_argument("--keyframes", type=int, default=6)
     ap.add_argument("--ground-scale", type=float, default=None, help="PipelineConfig.ground_scale")
+    ap.add_argument("--cold-heap", action="store_true",
+                    help="leave glibc's allocator at its defaults (onboard run keeps the heap warm)")
     args = ap.parse_args(argv)
 
     from clearance_engine.corridor import load_corridor
@@ -43,7 +45,8 @@ def main(argv=None) -> int:
     from clearance_engine.onboard.run import keep_heap_warm, resolve_rules, run_flight
     from clearance_engine.store import FindingsStore
 
-    keep_heap_warm()                      # as `clearance onboard run` does
+    if not args.cold_heap:
+        keep_heap_warm()                  # as `clearance onboard run` does
     flights = [(Path(d).name, Path(d)) for d in args.dir]
     specs = args.specs or ([] if args.dir else list(DEFAULT))
     for spec in specs:

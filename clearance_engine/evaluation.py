@@ -73,19 +73,12 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
                     found_within_m: float = 2.0, judgement_set: int | None = None) -> FlightEvaluation:
     """Compare the store's latest judgement set with ``flight_dir/groundtruth``."""
     flight_dir = Path(flight_dir)
-    gt = _read(flight_dir / "groundtruth" / "conductors.csv", CONDUCTORS_HEADER)
     obst = _read(flight_dir / "groundtruth" / "obstacles.csv", OBSTACLES_HEADER)
     runs = store.runs()
     if not runs:
         return FlightEvaluation()
     frame = LocalFrame(store.manifest(runs[0]["id"]).local_crs)
-    try:
-        true_pts = frame.to_world([float(r[3]) for r in gt], [float(r[2]) for r in gt],
-                                  [float(r[4]) for r in gt])
-        true_clear = np.array([float(r[7]) for r in gt])
-        true_class = np.array([r[6] for r in gt], dtype=object)
-    except (ValueError, IndexError) as exc:
-        raise RecordingError(f"{flight_dir / 'groundtruth' / 'conductors.csv'}: bad row: {exc}") from None
+    gt, true_pts, true_clear, true_class = true_conductors(flight_dir, frame.to_world)
 
     # Where the truth breaks the rule of its own class (one rule lookup per class).
     breaking = np.zeros(len(true_pts), dtype=bool)
@@ -159,6 +152,19 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
         d_obs = np.min(np.linalg.norm(pts[:, None, :2] - np.array(obst_xy)[None], axis=2), axis=1)
         ev.safe_near_violation = int(np.count_nonzero((d_obs <= found_within_m) & (status == SAFE)))
     return ev
+
+
+def true_conductors(flight_dir, to_world) -> tuple[list[list[str]], np.ndarray, np.ndarray, np.ndarray]:
+    """groundtruth/conductors.csv: its rows, (N, 3) points through ``to_world``
+    (lon_deg, lat_deg, h_m -> world, e.g. LocalFrame.to_world), (N,) true
+    clearance m and (N,) class names."""
+    path = Path(flight_dir) / "groundtruth" / "conductors.csv"
+    gt = _read(path, CONDUCTORS_HEADER)
+    try:
+        points = to_world([float(r[3]) for r in gt], [float(r[2]) for r in gt], [float(r[4]) for r in gt])
+        return gt, points, np.array([float(r[7]) for r in gt]), np.array([r[6] for r in gt], dtype=object)
+    except (ValueError, IndexError) as exc:
+        raise RecordingError(f"{path}: bad row: {exc}") from None
 
 
 def _support_radius(store, run_id: int) -> float:

@@ -369,24 +369,29 @@ class Pipeline:
 
     def match_design(self, points_world: np.ndarray) -> "DesignMatch":
         """Each point against the corridor's design conductors of its span (one
-        locate): plan and vertical distance to the nearest in plan, and the
-        id of the nearest in 3D within ``conductor_match_m`` (else None)."""
+        locate): plan distance to each, vertical distance to the nearest in
+        plan, and the id of the nearest in 3D within ``conductor_match_m``
+        (else None)."""
         n = len(points_world)
-        match = DesignMatch(np.full(n, np.inf), np.full(n, np.inf), np.full(n, None, dtype=object))
-        if n == 0 or not self.corridor.conductors:
+        conductors = self.corridor.conductors
+        match = DesignMatch(np.full((n, len(conductors)), np.inf), np.full(n, np.inf),
+                            np.full(n, None, dtype=object), np.full(n, np.nan))
+        if n == 0 or not conductors:
             return match
         where = self.corridor.locate(points_world)
-        best_3d = np.full(n, np.inf)
-        for c in self.corridor.conductors:
+        match.chainage_m[:] = where.chainage_m
+        best_plan, best_3d = np.full(n, np.inf), np.full(n, np.inf)
+        for k, c in enumerate(conductors):
             idx = np.flatnonzero(where.span_id == c.span_id)
             if idx.size == 0:
                 continue
             design = c.points_world(where.chainage_m[idx])
             delta = design - points_world[idx]
             plan = np.hypot(delta[:, 0], delta[:, 1])
-            nearer = np.isfinite(plan) & (plan < match.plan_m[idx])
-            match.plan_m[idx[nearer]] = plan[nearer]
+            nearer = np.isfinite(plan) & (plan < best_plan[idx])
+            best_plan[idx[nearer]] = plan[nearer]
             match.vertical_m[idx[nearer]] = np.abs(delta[nearer, 2])
+            match.plan_by_conductor_m[idx, k] = np.where(np.isfinite(plan), plan, np.inf)
             d3 = np.linalg.norm(delta, axis=1)
             closer = np.isfinite(d3) & (d3 < best_3d[idx]) & (d3 <= self.config.conductor_match_m)
             best_3d[idx[closer]] = d3[closer]
@@ -414,43 +419,46 @@ class Pipeline:
         if not self.corridor.conductors:
             return keep
         cfg = self.config
+        plan_m = match.plan_m
         for lid in np.unique(line_id):
             sel = line_id == lid
-            if not (np.median(match.plan_m[sel]) <= cfg.line_plan_gate_m
+            if not (np.median(plan_m[sel]) <= cfg.line_plan_gate_m
                     and np.median(match.vertical_m[sel]) <= cfg.line_vertical_gate_m):
                 keep[sel] = False
             elif points_world is not None and sel.sum() >= 2:
-                angle_deg, length_m = design_angle(self.corridor, points_world[sel])
+                angle_deg, length_m = design_angle(self.corridor, points_world[sel],
+                                                 match.plan_by_conductor_m[sel],
+                                                 match.chainage_m[sel])
                 sigma_dir_deg = math.degrees(math.atan2(math.sqrt(2.0) * cfg.max_line_sigma_m,
                                                         max(length_m, 1e-6)))
                 if angle_deg > cfg.line_direction_allowance_deg + 3.0 * sigma_dir_deg:
                     keep[sel] = False
         return keep
 
-def design_angle(corridor, points_world: np.ndarray) -> tuple[float, float]:
+
+def design_angle(corridor, points_world: np.ndarray, plan_by_conductor_m: np.ndarray,
+                 chainage_m: np.ndarray) -> tuple[float, float]:
     """Plan angle (deg) between one line's points (K, 3) and the design
-    conductor nearest them in plan, and the points' plan length (m)."""
+    conductor nearest them in plan (median over the points; both from
+    Pipeline.match_design), and the points' plan length (m)."""
     xy = points_world[:, :2] - points_world[:, :2].mean(axis=0)
     _, vecs = np.linalg.eigh(xy.T @ xy)
     u = vecs[:, -1]
     length_m = float(np.ptp(xy @ u))
-    where = corridor.locate(points_world)
-    best_plan_m, angle_deg = math.inf, 0.0
-    for c in corridor.conductors:
-        idx = np.flatnonzero(where.span_id == c.span_id)
-        if idx.size < 2:
-            continue
-        ch = where.chainage_m[idx]
-        mid = 0.5 * (float(np.min(ch)) + float(np.max(ch)))
-        # the design direction over at least 1 m of span
-        half = max(0.5 * (float(np.max(ch)) - float(np.min(ch))), 0.5)
-        plan_m = float(np.median(np.hypot(*(c.points_world(ch) - points_world[idx])[:, :2].T)))
-        ends = c.points_world(np.array([mid - half, mid + half]))
-        v = ends[1, :2] - ends[0, :2]
-        nv = float(np.linalg.norm(v))
-        if np.isfinite(plan_m) and plan_m < best_plan_m and nv > 0:
-            best_plan_m = plan_m
-            angle_deg = math.degrees(math.acos(min(1.0, abs(float(u @ v)) / nv)))
+    if plan_by_conductor_m.shape[1] == 0:
+        return 0.0, length_m
+    median_m = np.median(plan_by_conductor_m, axis=0)
+    k = int(np.argmin(median_m))
+    ch = chainage_m[np.isfinite(plan_by_conductor_m[:, k])]
+    if not np.isfinite(median_m[k]) or ch.size < 2:
+        return 0.0, length_m
+    mid = 0.5 * (float(np.min(ch)) + float(np.max(ch)))
+    # the design direction over at least 1 m of span
+    half = max(0.5 * (float(np.max(ch)) - float(np.min(ch))), 0.5)
+    ends = corridor.conductors[k].points_world(np.array([mid - half, mid + half]))
+    v = ends[1, :2] - ends[0, :2]
+    nv = float(np.linalg.norm(v))
+    angle_deg = math.degrees(math.acos(min(1.0, abs(float(u @ v)) / nv))) if nv > 0 else 0.0
     return angle_deg, length_m
 
 
@@ -538,13 +546,23 @@ def cell_medians(points_world: np.ndarray, labels: np.ndarray, cell_m: float, mi
 class DesignMatch:
     """Reconstructed points against the design conductors (Pipeline.match_design).
 
-    plan_m / vertical_m: (N,) float64, m, to the design conductor nearest in
-    plan (inf off every span); conductor_id: (N,) object, the conductor
-    nearest in 3D within conductor_match_m, else None."""
+    plan_by_conductor_m: (N, C) float64, m, plan distance to each of the
+    corridor's C design conductors (inf where the point is off its span);
+    plan_m / vertical_m: (N,) to the design conductor nearest in plan (inf
+    off every span); conductor_id: (N,) object, the conductor nearest in 3D
+    within conductor_match_m, else None; chainage_m: (N,) along the point's
+    span (NaN off every span)."""
 
-    plan_m: np.ndarray
+    plan_by_conductor_m: np.ndarray
     vertical_m: np.ndarray
     conductor_id: np.ndarray
+    chainage_m: np.ndarray
+
+    @property
+    def plan_m(self) -> np.ndarray:
+        if self.plan_by_conductor_m.shape[1] == 0:
+            return np.full(len(self.plan_by_conductor_m), np.inf)
+        return self.plan_by_conductor_m.min(axis=1)
 
 
 @dataclass(frozen=True)

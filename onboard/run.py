@@ -81,22 +81,23 @@ def keep_heap_warm() -> bool:
     glibc maps each from the kernel and hands it back when freed, so the
     next frame set faults in every page again. Served from a heap that is
     not trimmed below 256 MB, they are reused warm. Measured on three survey
-    flights, three alternated rounds: eval wall 25.3 -> 22.9 s (-10 %),
-    peak RSS +60-90 MB (docs/RESULTS.md). Returns False where the C library
+    flights, three alternated rounds (benchmarks/eval_flights.py with and
+    without --cold-heap): 3-10 % less wall time, peak RSS +60-100 MB
+    (docs/RESULTS.md). Returns False where the C library
     is not glibc (nothing changed)."""
     import ctypes
     import ctypes.util
 
     name = ctypes.util.find_library("c")
     try:
-        libc = ctypes.CDLL(name) if name else None
-        mallopt = libc.mallopt if libc is not None else None
-    except (OSError, AttributeError):
-        return False
+        mallopt = ctypes.CDLL(name).mallopt if name else None
+    except (OSError, AttributeError):           # not glibc
+        mallopt = None
     if mallopt is None:
         return False
-    ok = mallopt(_M_MMAP_THRESHOLD, HEAP_MMAP_THRESHOLD_B) == 1
-    return bool(mallopt(_M_TRIM_THRESHOLD, HEAP_TRIM_THRESHOLD_B) == 1 and ok)
+    # mallopt returns 1 on success; `&`, not `and`: both are set either way
+    return (mallopt(_M_MMAP_THRESHOLD, HEAP_MMAP_THRESHOLD_B) == 1) & (
+        mallopt(_M_TRIM_THRESHOLD, HEAP_TRIM_THRESHOLD_B) == 1)
 
 
 # Frame sets waiting between the reader and processing: about a second of

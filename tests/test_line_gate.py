@@ -17,6 +17,11 @@ def _setup(repo_root):
     return SimpleNamespace(corridor=corridor, config=PipelineConfig()), c, span
 
 
+def _design(pipe, pts):
+    match = Pipeline.match_design(pipe, pts)
+    return match.plan_by_conductor_m, match.chainage_m
+
+
 def _turned(points, angle_deg):
     """Points turned in plan about their centre by angle_deg."""
     a = math.radians(angle_deg)
@@ -41,21 +46,22 @@ def test_a_line_across_its_design_conductor_is_not_plausible(repo_root):
 def test_direction_gate_widens_for_short_fragments(repo_root):
     pipe, c, _ = _setup(repo_root)
     cfg = pipe.config
-    long_ = _turned(c.points_world(np.linspace(140.0, 160.0, 41)), 20.0)   # 20 m at 20 deg: off
+    long_ = _turned(c.points_world(np.linspace(145.0, 155.0, 21)), 20.0)   # 10 m at 20 deg: off
     short = _turned(c.points_world(np.linspace(150.0, 152.0, 5)), 20.0)    # 2 m: direction uncertain
     for pts, kept in ((long_, False), (short, True)):
-        _, length_m = design_angle(pipe.corridor, pts)
+        _, length_m = design_angle(pipe.corridor, pts, *_design(pipe, pts))
         gate = cfg.line_direction_allowance_deg + 3 * math.degrees(
             math.atan2(math.sqrt(2) * cfg.max_line_sigma_m, length_m))
         assert (20.0 <= gate) == kept
         match = Pipeline.match_design(pipe, pts)
         ids = np.zeros(len(pts), int)
-        if np.median(match.plan_m) <= cfg.line_plan_gate_m:
-            assert Pipeline.plausible_lines(pipe, match, ids, pts).all() == kept
+        # inside the plan gate: only the direction decides
+        assert np.median(match.plan_m) <= cfg.line_plan_gate_m
+        assert Pipeline.plausible_lines(pipe, match, ids, pts).all() == kept
 
 
 def test_design_angle_of_a_line_on_its_conductor_is_zero(repo_root):
     pipe, c, _ = _setup(repo_root)
     pts = c.points_world(np.linspace(100.0, 110.0, 21))
-    angle_deg, length_m = design_angle(pipe.corridor, pts)
+    angle_deg, length_m = design_angle(pipe.corridor, pts, *_design(pipe, pts))
     assert angle_deg < 0.1 and abs(length_m - 10.0) < 0.2
