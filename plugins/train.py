@@ -286,6 +286,33 @@ def median_frequency_weights(sources: dict, num_classes: int = 5) -> list[float]
     return [float(v) for v in np.where(f > 0, np.clip(w, 0.1, 10.0), 0.0)]
 
 
+def _weights_doc(path: Path) -> dict:
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:                 # torch raises several kinds for a bad file
+        raise ClearanceError(f"{path}: not a readable weights file ({e})") from None
+
+
+def _weights_meta(path: Path) -> dict:
+    doc = _weights_doc(path)
+    try:
+        return json.loads(doc.get("meta", "{}"))
+    except (TypeError, ValueError):
+        return {}
+
+
+def _init_state(path: Path, cfg: TrainConfig) -> dict:
+    """The state dict of weights file ``path``, checked against ``cfg``'s architecture."""
+    doc = _weights_doc(path)
+    want = {"format": FORMATS[cfg.task], "width": float(cfg.width)}
+    if cfg.task == "detection":
+        want |= {"refine_channels": int(cfg.refine_channels), "head_stride": int(cfg.head_stride)}
+    for key, value in want.items():
+        if doc.get(key) != value:
+            raise ClearanceError(f"{path}: {key} is {doc.get(key)!r}, the training options give {value!r}")
+    return doc["state_dict"]
+
+
 def _config_key(cfg: TrainConfig) -> str:
     # what a resumed run must share with the checkpoint (the epoch count,
     # time budget and device may change)
@@ -293,8 +320,12 @@ def _config_key(cfg: TrainConfig) -> str:
 
 
 def train(cfg: TrainConfig, data, out: Path, resume: bool = False, meta: dict | None = None,
-          log: Callable[[str], None] | None = None, stream=None) -> dict:
+          log: Callable[[str], None] | None = None, stream=None, init: Path | None = None) -> dict:
     """Train and write ``out``; returns a summary dict.
+
+    ``init``: a weights file (``save_weights``) to start from instead of
+    random weights, i.e. fine-tuning; its architecture must match ``cfg``.
+    The fresh optimizer starts at ``cfg.lr``. Ignored when resuming.
 
     :param data: detection: list of ``(name, image, region)``; segmentation:
         ``{source: [(name, image, truth)]}``.
@@ -308,6 +339,10 @@ def train(cfg: TrainConfig, data, out: Path, resume: bool = False, meta: dict | 
     model = build_model(cfg.task, cfg.width, cfg.refine_channels, cfg.head_stride).to(dev)
     opt, sched = make_optimizer(model, cfg)
     start, history = 0, []
+    if init is not None and not resume:
+        model.load_state_dict(_init_state(Path(init), cfg))
+        meta = dict(meta or {}, initialised_from=str(init), initialised_from_meta=_weights_meta(Path(init)))
+        log(f"initialised from {init}")
     if resume:
         if not ckpt.is_file():
             raise ClearanceError(f"{ckpt}: no checkpoint to resume from")

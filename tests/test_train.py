@@ -95,6 +95,36 @@ def test_training_is_deterministic_and_resume_continues_exactly(tmp_path):
         tr.train(tr.TrainConfig("detection", **TINY), data, tmp_path / "none.pt", resume=True)
 
 
+def test_init_fine_tunes_from_a_weights_file(tmp_path):
+    data = _line_samples()
+    quiet = open("/dev/null", "w")
+    tr.train(tr.TrainConfig("detection", **TINY), data, tmp_path / "base.pt", stream=quiet)
+    base = torch.load(tmp_path / "base.pt", weights_only=True)["state_dict"]
+    # zero epochs from an init: the init's weights come out unchanged, and the metadata says where from
+    tr.train(tr.TrainConfig("detection", **dict(TINY, epochs=0)), data, tmp_path / "same.pt",
+             init=tmp_path / "base.pt", stream=quiet)
+    same = torch.load(tmp_path / "same.pt", weights_only=True)["state_dict"]
+    assert all(torch.equal(base[k], same[k]) for k in base)
+    meta = learned.weights_meta(tmp_path / "same.pt")
+    assert meta["initialised_from"] == str(tmp_path / "base.pt")
+    assert meta["initialised_from_meta"]["epochs_done"] == 2
+    # training on from it starts where the base ended, not from random weights
+    fresh = tr.train(tr.TrainConfig("detection", **dict(TINY, epochs=1)), data, tmp_path / "f.pt", stream=quiet)
+    tuned = tr.train(tr.TrainConfig("detection", **dict(TINY, epochs=1, lr=1e-4)), data, tmp_path / "t.pt",
+                     init=tmp_path / "base.pt", stream=quiet)
+    assert tuned["loss_history"][0] != fresh["loss_history"][0]
+    # another architecture or task is refused, naming the file and the option
+    with pytest.raises(ClearanceError, match=r"base\.pt: width"):
+        tr.train(tr.TrainConfig("detection", **dict(TINY, width=0.25)), data, tmp_path / "x.pt",
+                 init=tmp_path / "base.pt")
+    with pytest.raises(ClearanceError, match=r"base\.pt: format"):
+        tr.train(tr.TrainConfig("segmentation", **dict(TINY, crop_px=32)), _seg_sources(), tmp_path / "x.pt",
+                 init=tmp_path / "base.pt")
+    (tmp_path / "bad.pt").write_bytes(b"not torch")
+    with pytest.raises(ClearanceError, match="bad.pt: not a readable weights file"):
+        tr.train(tr.TrainConfig("detection", **TINY), data, tmp_path / "x.pt", init=tmp_path / "bad.pt")
+
+
 def test_heads_train_at_ten_times_the_encoder_lr():
     model = tr.build_model("segmentation", 0.125)
     opt, sched = tr.make_optimizer(model, tr.TrainConfig("segmentation", lr=0.01, lr_step=10))
@@ -187,6 +217,10 @@ def test_cli_train_detection_and_errors(tmp_path):
     res = CliRunner().invoke(command, args + ["--epochs", "2", "--resume"])
     assert res.exit_code == 0 and "resumed" in res.output
     assert learned.weights_meta(out)["epochs_done"] == 2
+    tuned = tmp_path / "tuned.pt"
+    res = CliRunner().invoke(command, args[:4] + [str(tuned)] + args[5:] + ["--init", str(out), "--lr", "0.001"])
+    assert res.exit_code == 0 and "initialised from" in res.output, res.output
+    assert learned.weights_meta(tuned)["initialised_from"] == str(out)
     # user errors are ClearanceErrors (the main group prints them and exits 2)
     res = CliRunner().invoke(command, ["detection", "--out", str(out)])
     assert isinstance(res.exception, ClearanceError)

@@ -29,6 +29,8 @@ def _common(f):
         click.option("--max-minutes", type=float, default=None,
                      help="Stop after the epoch that passes this wall time (resume later)."),
         click.option("--resume", is_flag=True, help="Continue from <out>.ckpt."),
+        click.option("--init", "init", type=click.Path(path_type=Path, exists=True, dir_okay=False), default=None,
+                     help="Start from this weights file (fine-tune; same architecture options)."),
         click.option("--held-out", "held_out", multiple=True,
                      help="What is kept out of training for measurement (recorded in the weights' metadata)."),
     ]
@@ -37,7 +39,7 @@ def _common(f):
     return f
 
 
-def _run(task, data, out, device, threads, resume, extra_meta, data_fn, held_out=(), **cfg_kw):
+def _run(task, data, out, device, threads, resume, init, extra_meta, data_fn, held_out=(), **cfg_kw):
     import torch
 
     from clearance_engine.plugins import train as tr
@@ -47,7 +49,7 @@ def _run(task, data, out, device, threads, resume, extra_meta, data_fn, held_out
     torch.set_num_threads(int(threads))
     cfg = tr.TrainConfig(task=task, device=device, **cfg_kw)
     samples = data_fn()
-    info = tr.train(cfg, samples, out, resume=resume, meta=dict(extra_meta, held_out=list(held_out)))
+    info = tr.train(cfg, samples, out, resume=resume, init=init, meta=dict(extra_meta, held_out=list(held_out)))
     click.echo(f"wrote {out} ({Path(out).stat().st_size} bytes) after {info['epochs_done']} epochs, "
                f"last loss {info['loss_history'][-1] if info['loss_history'] else float('nan'):.4f}")
 
@@ -65,7 +67,7 @@ def command() -> None:
 @click.option("--head-stride", type=click.Choice(["2", "4"]), default="2", show_default=True,
               help="Resolution of the maps and refinement: 1/2 (published-like) or 1/4 (compact, CPU).")
 def train_detection(data, out, device, epochs, steps_per_epoch, batch, lr, lr_step, width, crop_px, seed, threads,
-                    max_minutes, resume, held_out, pos_weight, refine_channels, head_stride):
+                    max_minutes, resume, init, held_out, pos_weight, refine_channels, head_stride):
     """Train the power line network on PLD-UAV layout folders (images/ + masks/)."""
     if not data:
         raise ClearanceError("give at least one --data folder")
@@ -75,7 +77,7 @@ def train_detection(data, out, device, epochs, steps_per_epoch, batch, lr, lr_st
         return tr.detection_samples(data)
 
     meta = {"trained_on": [str(d) for d in data]}
-    _run("detection", data, out, device, threads, resume, meta, data_fn, held_out, epochs=epochs,
+    _run("detection", data, out, device, threads, resume, init, meta, data_fn, held_out, epochs=epochs,
          steps_per_epoch=steps_per_epoch, batch=batch, lr=lr, lr_step=lr_step, width=width, crop_px=crop_px,
          seed=seed, max_minutes=max_minutes, pos_weight=pos_weight, refine_channels=refine_channels,
          head_stride=int(head_stride))
@@ -91,7 +93,7 @@ def train_detection(data, out, device, epochs, steps_per_epoch, batch, lr, lr_st
 @click.option("--class-weights", type=click.Choice(["none", "median"]), default="none", show_default=True,
               help="Cross-entropy class weights: none (plain CE) or median-frequency balancing.")
 def train_segmentation(data, out, device, epochs, steps_per_epoch, batch, lr, lr_step, width, crop_px, seed,
-                       threads, max_minutes, resume, held_out, work_long_side, synthetic_seeds, synthetic_cache,
+                       threads, max_minutes, resume, init, held_out, work_long_side, synthetic_seeds, synthetic_cache,
                        class_weights):
     """Train the ground segmentation network (aerial-seg / flight / images+masks folders, synthetic renders)."""
     try:
@@ -106,6 +108,6 @@ def train_segmentation(data, out, device, epochs, steps_per_epoch, batch, lr, lr
 
     meta = {"trained_on": [str(d) for d in data] + ([f"synthetic seeds {seeds} (cam2, all scenes, both profiles, "
                                                      f"7 key frames 12 m apart, half size)"] if seeds else [])}
-    _run("segmentation", data, out, device, threads, resume, meta, data_fn, held_out, epochs=epochs,
+    _run("segmentation", data, out, device, threads, resume, init, meta, data_fn, held_out, epochs=epochs,
          steps_per_epoch=steps_per_epoch, batch=batch, lr=lr, lr_step=lr_step, width=width, crop_px=crop_px,
          seed=seed, max_minutes=max_minutes, work_long_side=work_long_side, class_weights=class_weights)
