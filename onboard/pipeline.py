@@ -29,6 +29,7 @@ from clearance_engine.observability import ColumnParams, observe_columns
 from clearance_engine.partial import GroundView
 from clearance_engine.pluginmanager import build_registry
 
+from .fusion import ConductorFusion, FusionParams
 from .rectify import Rectifier, rectifiers
 from .sync import FrameSet
 
@@ -76,7 +77,10 @@ class PipelineConfig:
     its left image has conductor centrelines, widened by this (rectified:
     a conductor point is on the same row in both; the margin covers the
     detector's row tolerance), when the detector takes ``rows``; a right
-    image whose left has no centreline is not searched at all."""
+    image whose left has no centreline is not searched at all;
+    conductor_fusion: the conductor heights are averaged with what the
+    recent frame sets measured at the same place of the same design
+    conductor (onboard.fusion; radius_m 0 disables)."""
 
     line_pairs: tuple[int, ...] = (0, 1)
     ground_pair: int = 1
@@ -102,6 +106,7 @@ class PipelineConfig:
     ground_options: dict = field(default_factory=lambda: {"min_depth_m": 10.0, "refine": True,
                                                           "stride_px": 3})
     column: ColumnParams = field(default_factory=ColumnParams)
+    conductor_fusion: FusionParams = field(default_factory=FusionParams)
 
 
 @dataclass
@@ -152,6 +157,7 @@ class Pipeline:
         self.ground3d = reg.create(bk.GROUND_RECONSTRUCTOR, config.ground_reconstructor,
                                    **config.ground_options)
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="pair") if config.pair_threads > 1 else None
+        self.fusion = ConductorFusion(config.conductor_fusion)
         for k in (*config.line_pairs, config.ground_pair):
             if k not in (0, 1):
                 raise ClearanceError(f"pair index {k}: pairs are 0 (upper, cam0/cam1) and 1 (lower, cam2/cam3)")
@@ -284,6 +290,9 @@ class Pipeline:
                     lines_seen += len(np.unique(line_id[keep][ok]))
         cond = np.vstack(cond_world) if cond_world else np.empty((0, 3))
         cond_id = np.concatenate(cond_ids) if cond_ids else np.empty(0, dtype=object)
+        t0 = time.perf_counter()
+        cond, _ = self.fusion.fuse(int(fs.frame_ts_ns), cond, cond_id)
+        t["line_3d"] += time.perf_counter() - t0
         guide = np.vstack([cond, *guide_world]) if sum(len(g) for g in guide_world) else None
 
         k = cfg.ground_pair
