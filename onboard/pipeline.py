@@ -104,7 +104,7 @@ class PipelineConfig:
     max_line_sigma_m: float = 0.5
     line_direction_allowance_deg: float = 5.0
     ground_options: dict = field(default_factory=lambda: {"min_depth_m": 10.0, "refine": True,
-                                                          "stride_px": 3})
+                                                          "stride_px": 3, "measure_jump_px": 0.2})
     column: ColumnParams = field(default_factory=ColumnParams)
     conductor_fusion: FusionParams = field(default_factory=FusionParams)
 
@@ -151,11 +151,12 @@ class Pipeline:
         self.rect: tuple[Rectifier, ...] = rectifiers(rig)
         reg = registry or build_registry()
         self.detector = reg.create(bk.LINE_DETECTOR, config.line_detector)
-        self._detect_rows = _takes_rows(self.detector)
+        self._detect_rows = _takes(self.detector.detect, "rows")
         self.line3d = reg.create(bk.LINE_RECONSTRUCTOR, config.line_reconstructor)
         self.segmenter = reg.create(bk.GROUND_SEGMENTER, config.ground_segmenter)
         self.ground3d = reg.create(bk.GROUND_RECONSTRUCTOR, config.ground_reconstructor,
                                    **config.ground_options)
+        self._ground_flags = _takes(self.ground3d.reconstruct, "flags")
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="pair") if config.pair_threads > 1 else None
         self.fusion = ConductorFusion(config.conductor_fusion)
         for k in (*config.line_pairs, config.ground_pair):
@@ -309,12 +310,14 @@ class Pipeline:
                                   np.ones((2 * m + 1, 2 * m + 1), np.uint8)) > 0
             roi &= ~lines_px
         if roi.any():
-            g_rect, g_cls = self._ground(k, lr, rr, classes, roi)
+            g_rect, g_cls, g_measures = self._ground(k, lr, rr, classes, roi)
         else:
-            g_rect, g_cls = np.empty((0, 3)), np.empty(0, dtype=np.uint8)
+            g_rect, g_cls, g_measures = np.empty((0, 3)), np.empty(0, dtype=np.uint8), np.empty(0, bool)
         ok = np.isfinite(g_rect).all(axis=1) & (g_cls < 5)      # 255: sky / none
         rays = self.rect_to_world(k, pose, g_rect[ok]) if ok.any() else np.empty((0, 3))
-        ground, labels = cell_medians(rays, g_cls[ok].astype(np.int64), cfg.ground_cell_m,
+        # Every ray proves what it saw; only those off a depth edge measure a height.
+        m = g_measures[ok]
+        ground, labels = cell_medians(rays[m], g_cls[ok][m].astype(np.int64), cfg.ground_cell_m,
                                       cfg.ground_cell_min_points)
         t["ground_3d"] += time.perf_counter() - t0
 
@@ -348,7 +351,10 @@ class Pipeline:
             # Pixel centres scale about -0.5 (cv2.resize's convention).
             calib = _Pinhole(calib.focal_px * sx, (calib.cx_px + 0.5) * sx - 0.5,
                              (calib.cy_px + 0.5) * sy - 0.5, calib.baseline_m)
-        return self.ground3d.reconstruct(left, right, classes, calib, roi=roi)
+        if self._ground_flags:
+            return self.ground3d.reconstruct(left, right, classes, calib, roi=roi, flags=True)
+        pts, cls = self.ground3d.reconstruct(left, right, classes, calib, roi=roi)
+        return pts, cls, np.ones(len(pts), bool)
 
     def plumb_line_roi(self, k: int, pose, cond_world: np.ndarray, shape) -> np.ndarray:
         """(H, W) bool: bands around the conductors' plumb lines in pair k's left image."""
@@ -647,11 +653,12 @@ def _big_lines(line_id: np.ndarray, min_points: int) -> np.ndarray:
     return np.isin(line_id, ids[counts >= min_points])
 
 
-def _takes_rows(detector) -> bool:
-    """Whether the detector's ``detect`` takes the optional ``rows`` (row
-    restriction of the classical detector; other backends search the whole
-    image)."""
+def _takes(method, keyword: str) -> bool:
+    """Whether a backend method takes an optional keyword beyond its
+    protocol: the classical detector's ``rows`` (row restriction; other
+    backends search the whole image), the sgbm ground reconstructor's
+    ``flags`` (which points measure a height; other backends' all do)."""
     try:
-        return "rows" in inspect.signature(detector.detect).parameters
+        return keyword in inspect.signature(method).parameters
     except (TypeError, ValueError):
         return False

@@ -796,6 +796,14 @@ class SgbmGroundReconstructor:
                     ground) onto the background, and those pixels would
                     triangulate in mid-air, above the ground they show.
                     edge_margin_px 0 disables.
+    measure_jump_px: float or None: pixels within ``edge_margin_px`` of a
+                    smaller jump than ``edge_jump_px``, larger than this, are
+                    kept but flagged as not measuring a height (reconstruct's
+                    ``flags``): block matching ramps a crown's edge into its
+                    background over several pixels rather than jumping, and
+                    on the ramp the points land behind the crown (on rendered
+                    farmland a ray grazing a crown rim lands a median 0.74 m
+                    beyond it); they still count as seen. None: no flag.
     refine:         None (off), True or a dict of :class:`RefineParams`:
                     sub-pixel refinement of the matched map (see
                     :func:`refine_disparity`), before the edge drop.
@@ -806,7 +814,7 @@ class SgbmGroundReconstructor:
 
     def __init__(self, max_disparity: float = 64.0, min_depth_m: float | None = None,
                  stride_px: int = 1, edge_jump_px: float = 1.0, edge_margin_px: int = 4,
-                 refine=None, **options):
+                 measure_jump_px: float | None = None, refine=None, **options):
         if "fill_holes" in options:
             raise PluginError("sgbm ground reconstructor: fill_holes is not allowed "
                               "(filled pixels are not measurements)")
@@ -819,6 +827,10 @@ class SgbmGroundReconstructor:
         if not edge_jump_px > 0 or int(edge_margin_px) < 0:
             raise PluginError("sgbm ground reconstructor: need edge_jump_px > 0 and edge_margin_px >= 0")
         self.edge_jump_px, self.edge_margin_px = float(edge_jump_px), int(edge_margin_px)
+        if measure_jump_px is not None and not 0 < measure_jump_px <= edge_jump_px:
+            raise PluginError("sgbm ground reconstructor: measure_jump_px must be in (0, edge_jump_px], "
+                              f"got {measure_jump_px}")
+        self.measure_jump_px = None if measure_jump_px is None else float(measure_jump_px)
         self.refine = _refine_params(refine)
 
     def disparity(self, image_left, image_right, calibration, roi=None) -> np.ndarray:
@@ -828,16 +840,21 @@ class SgbmGroundReconstructor:
                            fill_holes=False, refine=self.refine, **self.options).strict
 
     def reconstruct(self, image_left, image_right, classes_left, calibration,
-                    roi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                    roi: np.ndarray | None = None, flags: bool = False):
         """See :class:`clearance_engine.backends.GroundReconstructor`.
 
         :param roi: (H, W) bool or None, left pixels to match (e.g. bands
             around projected conductor plumb lines).
-        :returns: (M, 3) float64 points_cam, m, and (M,) uint8 classes.
+        :param flags: also return (M,) bool, True where a point measures a
+            height (see ``measure_jump_px``).
+        :returns: (M, 3) float64 points_cam, m, and (M,) uint8 classes[, flags].
         """
         classes = _check_classes(classes_left, np.asarray(image_left).shape)
         disp = self.disparity(image_left, image_right, calibration, roi)
+        ramp = None
         if self.edge_margin_px > 0:
+            if flags and self.measure_jump_px is not None:
+                ramp = _near_jumps(disp, self.measure_jump_px, self.edge_margin_px)
             disp = drop_disparity_edges(disp, self.edge_jump_px, self.edge_margin_px)
         # Only the stride grid is triangulated: test it alone (row-major
         # order on the grid is the full image's order of those pixels).
@@ -847,7 +864,10 @@ class SgbmGroundReconstructor:
         d = grid[ys, xs].astype(np.float64)
         ys, xs = ys * s, xs * s
         pts = _triangulate(xs.astype(np.float64), ys.astype(np.float64), d, calibration)
-        return pts, classes[ys, xs]
+        if not flags:
+            return pts, classes[ys, xs]
+        measures = np.ones(len(pts), bool) if ramp is None else ramp[ys, xs] == 0
+        return pts, classes[ys, xs], measures
 
 
 class SiftGroundReconstructor:

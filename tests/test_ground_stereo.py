@@ -415,6 +415,35 @@ def test_pixels_at_a_disparity_jump_are_dropped_and_flat_ones_kept():
     assert np.array_equal(drop_disparity_edges(flat, 1.0, 3), flat)
 
 
+def test_points_on_a_disparity_ramp_are_seen_but_do_not_measure(monkeypatch):
+    # A crown edge that block matching ramped into its background (0.15 px per
+    # px: 0.3 px between neighbours 2 px apart), a flat ground beside it and a
+    # true jump: the ramp's points come back flagged, the jump's not at all.
+    d = np.full((40, 90), 10.0, np.float32)
+    d[:, 30:40] = 10.0 + 0.15 * np.arange(1, 11, dtype=np.float32)
+    d[:, 40:60] = 11.5
+    d[:, 60:] = 14.0                                     # a 2.5 px jump at column 60
+    backend = gs.SgbmGroundReconstructor(max_disparity=31, measure_jump_px=0.2, edge_margin_px=3)
+    monkeypatch.setattr(backend, "disparity", lambda *a, **k: d.copy())
+    img = np.zeros((40, 90, 3), np.uint8)
+    classes = np.zeros((40, 90), np.uint8)
+    calib = Calib()
+    pts, cls, measures = backend.reconstruct(img, img, classes, calib, flags=True)
+    assert len(pts) == len(cls) == len(measures) and measures.dtype == bool
+    u = np.round(pts[:, 0] * calib.focal_px / pts[:, 2] + calib.cx_px).astype(int)
+    assert not measures[(u >= 30) & (u < 40)].any()            # the ramp
+    assert measures[u < 25].all() and measures[(u >= 44) & (u < 55)].all()   # flat either side
+    assert not ((u >= 57) & (u < 63)).any()                     # the jump and its margin: dropped
+    # without flags: the same points, and the protocol's pair
+    pts2, cls2 = backend.reconstruct(img, img, classes, calib)
+    assert np.array_equal(pts, pts2) and np.array_equal(cls, cls2)
+    plain = gs.SgbmGroundReconstructor(max_disparity=31, edge_margin_px=3)
+    monkeypatch.setattr(plain, "disparity", lambda *a, **k: d.copy())
+    assert plain.reconstruct(img, img, classes, calib, flags=True)[2].all()
+    with pytest.raises(PluginError, match="measure_jump_px"):
+        gs.SgbmGroundReconstructor(measure_jump_px=2.0)
+
+
 # ------------------------------------------------------------------ sub-pixel refinement
 
 

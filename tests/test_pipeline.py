@@ -193,11 +193,11 @@ class _FakeDetector:
 
 
 def _fake_pipeline(detector, margin=3):
-    from clearance_engine.onboard.pipeline import Pipeline, PipelineConfig, _takes_rows
+    from clearance_engine.onboard.pipeline import Pipeline, PipelineConfig, _takes
 
     pipe = object.__new__(Pipeline)
     pipe.config = PipelineConfig(right_rows_margin_px=margin)
-    pipe.detector, pipe._detect_rows, pipe._pool = detector, _takes_rows(detector), None
+    pipe.detector, pipe._detect_rows, pipe._pool = detector, _takes(detector.detect, "rows"), None
     return pipe
 
 
@@ -233,13 +233,14 @@ def test_detector_without_rows_gets_the_whole_right_image():
     assert out[1][1][1].any() and not out[0][1][1].any()
 
 
-def test_backends_that_take_rows():
-    from types import SimpleNamespace
-
-    from clearance_engine.onboard.pipeline import _takes_rows
+def test_backends_that_take_rows_or_flags():
+    from clearance_engine.onboard.pipeline import _takes
+    from clearance_engine.plugins.ground_stereo import SgbmGroundReconstructor, SiftGroundReconstructor
     from clearance_engine.plugins.learned import LearnedLineDetector
     from clearance_engine.plugins.line_detection import ClassicalLineDetector
 
-    assert _takes_rows(ClassicalLineDetector())
+    assert _takes(ClassicalLineDetector().detect, "rows")
     # the learned detector's detect(image) has no rows: whole-image detection
-    assert not _takes_rows(SimpleNamespace(detect=LearnedLineDetector.detect))
+    assert not _takes(LearnedLineDetector.detect, "rows")
+    assert _takes(SgbmGroundReconstructor().reconstruct, "flags")
+    assert not _takes(SiftGroundReconstructor.reconstruct, "flags")
