@@ -15,7 +15,9 @@ violation track.
 
 MAE / p95 m: against the truth directly below (groundtruth/conductors.csv);
 MAE@r / p95@r: against the judge's measurand, the highest true surface within
-its support radius (groundtruth/support.csv; nan for a flight without it).
+its support radius (groundtruth/support.csv; nan for a flight without it);
+f.safe@r: measurements judged safe where that surface breaks its class's rule
+(-1 without support.csv).
 """
 from __future__ import annotations
 
@@ -58,7 +60,7 @@ def main(argv=None) -> int:
     config = PipelineConfig() if args.ground_scale is None else PipelineConfig(ground_scale=args.ground_scale)
 
     head = (f"{'flight':<26} {'meas':>5} {'w/clr':>5} {'on-cond%':>8} {'MAE m':>6} {'p95 m':>6} "
-            f"{'bias m':>7} {'MAE@r m':>7} {'p95@r m':>7} {'violating':>9} {'confirmed':>9} {'suspected':>9} {'false trk':>9} {'false safe':>10} "
+            f"{'bias m':>7} {'MAE@r m':>7} {'p95@r m':>7} {'violating':>9} {'confirmed':>9} {'suspected':>9} {'false trk':>9} {'false safe':>10} {'f.safe@r':>8} "
             f"{'safe near':>9} {'s/frame':>7}")
     print(head)
     stages = []
@@ -74,7 +76,7 @@ def main(argv=None) -> int:
               f"{ev.support_mae_m:>7.3f} {ev.support_p95_m:>7.3f} "
               f"{len(ev.violating_obstacles):>9} {len(ev.found_confirmed):>9} {len(ev.found_suspected):>9} "
               f"{len(ev.false_tracks):>9} "
-              f"{ev.false_safe:>10} {ev.safe_near_violation:>9} {lat:>7.2f}", flush=True)
+              f"{ev.false_safe:>10} {ev.false_safe_support:>8} {ev.safe_near_violation:>9} {lat:>7.2f}", flush=True)
         stages.append((name, summary.stage_latency_s))
     print("\nper-stage latency, median s (p95)")
     for name, per in stages:

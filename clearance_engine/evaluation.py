@@ -53,6 +53,8 @@ class FlightEvaluation:
     false_tracks: list[str] = field(default_factory=list)
     over_true_violation: list[str] = field(default_factory=list)
     false_safe: int = 0
+    # safe where the highest true surface within the support radius breaks its rule
+    false_safe_support: int = -1          # -1: no support.csv
     safe_near_violation: int = 0
 
     def as_dict(self) -> dict:
@@ -98,23 +100,30 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
         ev.on_true_conductor_pct = 100.0 * float(on.mean())
         ok = np.isfinite(clear) & on
         ev.with_clearance = int(np.isfinite(clear).sum())
+        radius = _support_radius(store, runs[0]["id"])
+        support, support_class = _support_truth(flight_dir, gt, radius)
+        if support is not None:
+            ev.support_radius_m = radius
         if ok.any():
             err = clear[ok] - true_clear[nearest[ok]]
             ev.clearance_mae_m = float(np.abs(err).mean())
             ev.clearance_p95_m = float(np.percentile(np.abs(err), 95))
             ev.clearance_bias_m = float(err.mean())
-            radius = _support_radius(store, runs[0]["id"])
-            support = _support_truth(flight_dir, gt, radius)
             if support is not None:
                 err_s = clear[ok] - support[nearest[ok]]
                 err_s = err_s[np.isfinite(err_s)]
-                ev.support_radius_m = radius
                 if err_s.size:
                     ev.support_mae_m = float(np.abs(err_s).mean())
                     ev.support_p95_m = float(np.percentile(np.abs(err_s), 95))
                     ev.support_bias_m = float(err_s.mean())
         if ruleset is not None:
             ev.false_safe = int(np.count_nonzero(on & breaking[nearest] & (status == SAFE)))
+            if support is not None:
+                by_class = {c: _threshold(ruleset, c) for c in set(support_class)}
+                thr_s = np.array([by_class[c] for c in support_class], dtype=np.float64)
+                with np.errstate(invalid="ignore"):
+                    breaking_s = np.isfinite(thr_s) & (support < thr_s)
+                ev.false_safe_support = int(np.count_nonzero(on & breaking_s[nearest] & (status == SAFE)))
 
     # Obstacles: those below their rule are the violations to find. A track
     # finds one when the obstacle's minimum-clearance point lies within
@@ -175,19 +184,22 @@ def _support_radius(store, run_id: int) -> float:
     return float(params.get("support_radius_m", JudgeParams().support_radius_m))
 
 
-def _support_truth(flight_dir: Path, gt: list[list[str]], radius_m: float) -> np.ndarray | None:
-    """(len(gt),) true clearance to the highest surface within ``radius_m``,
-    row for row with conductors.csv; None without support.csv or that radius."""
+def _support_truth(flight_dir: Path, gt: list[list[str]], radius_m: float
+                   ) -> tuple[np.ndarray, list[str]] | tuple[None, None]:
+    """(len(gt),) true clearance to the highest surface within ``radius_m``
+    and that surface's class, row for row with conductors.csv; (None, None)
+    without support.csv or that radius."""
     path = flight_dir / "groundtruth" / "support.csv"
     if not path.is_file():
-        return None
+        return None, None
     rows = [r for r in _read(path, SUPPORT_HEADER) if abs(float(r[5]) - radius_m) < 1e-6]
     if not rows:
-        return None
+        return None, None
     if len(rows) != len(gt) or any(a[0] != b[0] for a, b in zip(rows, gt)):
         raise RecordingError(f"{path}: the rows of radius {radius_m:g} m do not follow conductors.csv")
     try:
-        return np.array([float(r[8]) if r[8].strip() else np.nan for r in rows])
+        return (np.array([float(r[8]) if r[8].strip() else np.nan for r in rows]),
+                [r[7].strip() for r in rows])
     except (ValueError, IndexError) as exc:
         raise RecordingError(f"{path}: bad row: {exc}") from None
 
@@ -249,6 +261,9 @@ def format_evaluation(ev: FlightEvaluation) -> str:
         f"  over a true break {len(ev.over_true_violation)} {', '.join(ev.over_true_violation)} "
         f"(no obstacle minimum within 2 m, but true conductor points breaking their rule are)",
         f"false safe          {ev.false_safe} (safe where the truth breaks the rule)",
+        f"  by the measurand  {ev.false_safe_support} (safe where the highest surface within "
+        f"{ev.support_radius_m:g} m breaks its rule)" if ev.false_safe_support >= 0
+        else "  by the measurand  (no groundtruth/support.csv)",
         f"safe near violation {ev.safe_near_violation} (measurements within 2 m of a violating obstacle)",
     ]
     return "\n".join(lines)

@@ -78,6 +78,12 @@ class PipelineConfig:
     a conductor point is on the same row in both; the margin covers the
     detector's row tolerance), when the detector takes ``rows``; a right
     image whose left has no centreline is not searched at all;
+    column: what observability counts as the column below a conductor
+    point: its radius is the judge's 0.5 m support plus the conductor's
+    plan error (0.11-0.19 m mean, p95 0.20-0.32 m on the rendered flights),
+    so free space proved beside the measured point also clears the true
+    point's support (at 0.5 m, on village survey s7 three columns beside a
+    roof edge 4.1 m down came out safe);
     conductor_fusion: the conductor heights are averaged with what the
     recent frame sets measured at the same place of the same design
     conductor (onboard.fusion; radius_m 0 disables)."""
@@ -105,7 +111,7 @@ class PipelineConfig:
     line_direction_allowance_deg: float = 5.0
     ground_options: dict = field(default_factory=lambda: {"min_depth_m": 10.0, "refine": True,
                                                           "stride_px": 3, "measure_jump_px": 0.2})
-    column: ColumnParams = field(default_factory=ColumnParams)
+    column: ColumnParams = field(default_factory=lambda: ColumnParams(radius_m=0.75))
     conductor_fusion: FusionParams = field(default_factory=FusionParams)
 
 

@@ -109,7 +109,10 @@ def test_eval_flight_scores_the_judges_measurand_when_support_truth_exists(repo_
     import shutil
 
     from clearance_engine.errors import RecordingError
-    from clearance_engine.evaluation import CONDUCTORS_HEADER, SUPPORT_HEADER, _read, evaluate_flight
+    import dataclasses
+
+    from clearance_engine.evaluation import (CONDUCTORS_HEADER, SUPPORT_HEADER, _read, _threshold,
+                                             evaluate_flight, format_evaluation)
     from clearance_engine.fixtures.sim import write_support_truth
     from clearance_engine.fixtures.world import build_world
     from clearance_engine.records import FrameJudgement
@@ -157,6 +160,26 @@ def test_eval_flight_scores_the_judges_measurand_when_support_truth_exists(repo_
         assert ev.support_mae_m == pytest.approx(0.0, abs=1e-3)
         assert ev.clearance_mae_m > 0.5                    # the rim rows, against the plumb truth
         assert ev.clearance_bias_m < 0.0
+        assert ev.false_safe == 0 and ev.false_safe_support == 0     # nothing judged safe
+    # Judged safe everywhere, after the surface within 0.5 m of one flat row is
+    # made a tree 1 m below the conductor: a false safe by the measurand only.
+    support_path = flight / "groundtruth" / "support.csv"
+    text = support_path.read_text().splitlines()
+    half = [k for k, line in enumerate(text) if not line.startswith("#") and line.split(",")[5] == "0.5"]
+    cells = text[half[pick[-1]]].split(",")
+    cells[7], cells[8] = "tree", "1.0"
+    text[half[pick[-1]]] = ",".join(cells)
+    support_path.write_text("\n".join(text) + "\n")
+    safe = dataclasses.replace(judgement, status=np.full(n, "safe", object))
+    with FindingsStore(tmp_path / "g.db") as store:
+        store.write_frame(store.open_run(manifest), safe)
+        ev = evaluate_flight(flight, store, rs)
+        sup = [r for r in _read(support_path, SUPPORT_HEADER) if r[5] == "0.5"]
+        breaks = [float(sup[i][8] or "nan") < _threshold(rs, sup[i][7]) for i in pick]
+        assert breaks[-1] and ev.false_safe_support == sum(breaks)
+        assert ev.false_safe == sum(plumb[i] < _threshold(rs, rows[i][6]) for i in pick)
+        assert "by the measurand  " in format_evaluation(ev)
+    with FindingsStore(tmp_path / "f.db", create=False) as store:
         # rows that do not follow conductors.csv are refused, naming the file
         text = (flight / "groundtruth" / "support.csv").read_text().splitlines()
         (flight / "groundtruth" / "support.csv").write_text("\n".join(text[:-1]) + "\n")
