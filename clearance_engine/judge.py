@@ -52,6 +52,7 @@ reported.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -95,6 +96,9 @@ class JudgeParams:
     require_column_to_surface: see the module docstring ("covered").
     surface_match_m:    a column that ended on a surface hit this close to the
                         judged surface counts as observed down to it.
+    hidden_edge_m:      unmeasured surface points (judge_frame's
+                        unmeasured_points_world) this far above the measured
+                        top hide what the clearance is to.
     """
 
     support_radius_m: float = 0.5
@@ -106,6 +110,7 @@ class JudgeParams:
     cell_size_m: float | None = None
     require_column_to_surface: bool = True
     surface_match_m: float = 0.5
+    hidden_edge_m: float = 1.0
 
     def __post_init__(self):
         if not (self.support_radius_m > 0 and math.isfinite(self.support_radius_m)):
@@ -120,6 +125,8 @@ class JudgeParams:
         if not 0 <= self.surface_match_m <= self.support_radius_m * 2:
             raise ClearanceError("JudgeParams.surface_match_m must be in [0, 2 x support_radius_m], "
                                  f"got {self.surface_match_m}")
+        if not self.hidden_edge_m >= 0:
+            raise ClearanceError(f"JudgeParams.hidden_edge_m must be >= 0, got {self.hidden_edge_m}")
         if not self.outlier_gap_m > 0:
             raise ClearanceError(f"JudgeParams.outlier_gap_m must be > 0, got {self.outlier_gap_m}")
         if self.cell_size_m is not None and not (0 < self.cell_size_m <= self.support_radius_m):
@@ -134,7 +141,7 @@ class JudgeParams:
 def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, ground_labels,
                 ruleset: RuleSet, *, observed_depth_m=None, conductor_id=None, span_id=None,
                 chainage_m=None, area=None, class_names=records.GROUND_CLASSES,
-                column_reaches_surface=None,
+                column_reaches_surface=None, unmeasured_points_world=None,
                 params: JudgeParams = JudgeParams()) -> records.FrameJudgement:
     """Judge every conductor point of one frame set against ``ruleset``.
 
@@ -154,6 +161,15 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
                             did within params.surface_match_m of the judged
                             surface, the observed depth is that surface's depth
                             (the voxelized depth is only resolved to a voxel).
+    unmeasured_points_world: (K, 3) float64 or None: surface points that were
+                            seen but whose height is not a measurement (a
+                            stereo ramp at a crown's edge). Where at least
+                            min_support_points of them stand in a point's
+                            support more than ``hidden_edge_m`` above the
+                            measured top, something higher than what was
+                            measured is there: a clearance that breaks its
+                            rule stands (the truth is closer still), any
+                            other becomes "no surface measured" (NaN).
     Returns a records.FrameJudgement with every array of length N.
     """
     cond = check_shape(conductor_points_world, ["N", 3], "conductor_points_world")
@@ -174,6 +190,15 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
     area_idx, area_names = _area_index(area, n)
 
     ground_alt, cls = ground_below(cond, ground, labels, params)
+    hidden = np.zeros(n, dtype=bool)
+    if unmeasured_points_world is not None:
+        edges = check_shape(unmeasured_points_world, ["K", 3], "unmeasured_points_world")
+        if len(edges) and np.isfinite(ground_alt).any():
+            # direct support only: a fill from neighbouring cells is no evidence here
+            direct = dataclasses.replace(params, min_fill_cells=np.iinfo(np.int32).max)
+            edge_alt, _ = ground_below(cond, edges, np.zeros(len(edges), dtype=np.int64), direct)
+            with np.errstate(invalid="ignore"):
+                hidden = edge_alt > ground_alt + params.hidden_edge_m
     surface = np.isfinite(ground_alt)
     clearance = np.where(surface, cond[:, 2] - ground_alt, np.nan)
     if column_reaches_surface is not None:
@@ -198,6 +223,13 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
                 mar_tab[c, a] = rule.warning_margin_m
     cls_row = np.where(cls >= 0, cls, n_cls)      # row n_cls: no class -> NaN
     threshold = thr_tab[cls_row, area_idx]
+    if hidden.any():
+        with np.errstate(invalid="ignore"):
+            drop = hidden & ~(clearance < threshold)
+        ground_alt = np.where(drop, np.nan, ground_alt)
+        clearance = np.where(drop, np.nan, clearance)
+        cls_row = np.where(drop, n_cls, cls_row)
+        threshold = thr_tab[cls_row, area_idx]
     margin = mar_tab[cls_row, area_idx]
     maxv = maxv_tab[area_idx]
 

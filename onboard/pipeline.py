@@ -129,7 +129,8 @@ class Perceived:
     where a perception stand-in has none). guidance_points_world: (G, 3) the
     points the guidance steers by when they differ from the conductor points
     (lines found only from the detector's band, see reconstruct_lines), else
-    None.
+    None. unmeasured_points_world: (U, 3) the matched ground points on a
+    stereo ramp (seen, not measuring a height; judge.judge_frame), or None.
     """
 
     frame_ts: int
@@ -146,6 +147,7 @@ class Perceived:
     ray_ends_world: np.ndarray | None = None
     ray_labels: np.ndarray | None = None
     guidance_points_world: np.ndarray | None = None
+    unmeasured_points_world: np.ndarray | None = None
 
 
 class Pipeline:
@@ -340,7 +342,8 @@ class Pipeline:
             column_reaches_surface=obs.reaches_surface if obs is not None else np.zeros(0, bool),
             camera_world=camera, timings_s=t, lines_seen=lines_seen, guidance_points_world=guide,
             ground_view=self.ground_view(k, pose, lr.shape[:2], camera),
-            ray_ends_world=rays, ray_labels=g_cls[ok].astype(np.int64))
+            ray_ends_world=rays, ray_labels=g_cls[ok].astype(np.int64),
+            unmeasured_points_world=rays[~m])
 
     def _ground(self, k, left, right, classes, roi):
         """Ground points (rectified camera frame) and classes, matched at ground_scale."""

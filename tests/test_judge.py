@@ -459,3 +459,36 @@ def test_empty_frame_and_bad_params():
         JudgeParams(support_radius_m=1.0, fill_radius_m=0.5)
     with pytest.raises(ClearanceError):
         JudgeParams(cell_size_m=2.0)
+
+
+# --- surface seen but not measured ------------------------------------------------
+
+def test_an_unmeasured_edge_above_the_measured_top_withholds_the_clearance():
+    rng = np.random.default_rng(4)
+    g, lab = flat_ground(10.0, TREE)                  # measured: a crown top at 10 m
+    edge, _ = disk_points(0.3, 0.0, 12.5, 0.15, 6, rng, TREE)   # a ramp 2.5 m higher, inside the support
+    far_edge, _ = disk_points(1.5, 0.0, 12.5, 0.15, 6, rng, TREE)
+    low_edge, _ = disk_points(0.3, 0.0, 10.6, 0.15, 6, rng, TREE)
+
+    plain = judge_one(20.0, g, lab, 20.0)
+    assert plain.clearance_m[0] == pytest.approx(10.0) and plain.status[0] == records.SAFE
+    # the column is seen down to the edge (observability counts unmeasured points as surface)
+    hidden = judge_one(20.0, g, lab, 7.5, unmeasured_points_world=edge)
+    # 10 m clears the tree's 3.5 m, but something higher stands there: no measured surface
+    assert np.isnan(hidden.clearance_m[0]) and np.isnan(hidden.ground_alt_m[0])
+    assert hidden.ground_class[0] is None and np.isnan(hidden.threshold_m[0])
+    assert hidden.status[0] == records.UNVERIFIED
+    # a clearance that already breaks the rule stands: the truth is closer still
+    close = judge_one(12.9, g, lab, 20.0, unmeasured_points_world=edge)
+    assert close.clearance_m[0] == pytest.approx(2.9) and close.status[0] == records.VIOLATION
+    # outside the support, under hidden_edge_m above the top, or fewer than 3 points: no effect
+    for pts in (far_edge, low_edge, edge[:2]):
+        j = judge_one(20.0, g, lab, 20.0, unmeasured_points_world=pts)
+        assert j.clearance_m[0] == pytest.approx(10.0) and j.status[0] == records.SAFE
+    # no measured surface: nothing to withhold, the column rules as before
+    none = judge_one(20.0, np.empty((0, 3)), np.empty(0, np.int64), 20.0, unmeasured_points_world=edge)
+    assert np.isnan(none.clearance_m[0])
+    with pytest.raises(ShapeError):
+        judge_one(20.0, g, lab, 20.0, unmeasured_points_world=np.zeros((3, 2)))
+    with pytest.raises(ClearanceError, match="hidden_edge_m"):
+        JudgeParams(hidden_edge_m=-1.0)
