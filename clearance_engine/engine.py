@@ -48,7 +48,7 @@ class Engine:
     def process(self, frame_ts: int, conductor_points_world, ground_points_world, ground_labels,
                 observed_depth_m=None, conductor_id=None,
                 column_reaches_surface=None, ground_view=None, ray_ends_world=None,
-                ray_labels=None, unmeasured_points_world=None) -> FrameResult:
+                ray_labels=None, unmeasured_points_world=None, free_depth_m=None) -> FrameResult:
         """Judge one frame set, update the tracks, commit it, call observers.
 
         conductor_points_world: (N, 3) float64, world frame.
@@ -64,6 +64,8 @@ class Engine:
                                 and its class (default: the ground points).
         unmeasured_points_world: (U, 3) or None, surface points seen but not
                                 measuring a height, see judge.judge_frame.
+        free_depth_m:           (N,) float64 or None, the column depth seen over
+                                its whole disk, see judge.judge_frame.
         """
         cond = check_shape(conductor_points_world, ["N", 3], "conductor_points_world")
         where = self.corridor.locate(cond)
@@ -73,7 +75,7 @@ class Engine:
             span_id=where.span_id, chainage_m=where.chainage_m,
             area=self.corridor.area_of(where.span_id), params=self.judge_params,
             column_reaches_surface=column_reaches_surface,
-            unmeasured_points_world=unmeasured_points_world,
+            unmeasured_points_world=unmeasured_points_world, free_depth_m=free_depth_m,
         )
         partial = []
         if ground_view is not None:

@@ -141,7 +141,7 @@ class JudgeParams:
 def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, ground_labels,
                 ruleset: RuleSet, *, observed_depth_m=None, conductor_id=None, span_id=None,
                 chainage_m=None, area=None, class_names=records.GROUND_CLASSES,
-                column_reaches_surface=None, unmeasured_points_world=None,
+                column_reaches_surface=None, unmeasured_points_world=None, free_depth_m=None,
                 params: JudgeParams = JudgeParams()) -> records.FrameJudgement:
     """Judge every conductor point of one frame set against ``ruleset``.
 
@@ -170,6 +170,10 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
                             measured is there: a clearance that breaks its
                             rule stands (the truth is closer still), any
                             other becomes "no surface measured" (NaN).
+    free_depth_m:           (N,) float64 or None: the depth seen over the whole
+                            column disk (observability.ColumnObservation); where
+                            no surface was measured, only this may prove the
+                            column free (None: observed_depth_m).
     Returns a records.FrameJudgement with every array of length N.
     """
     cond = check_shape(conductor_points_world, ["N", 3], "conductor_points_world")
@@ -232,6 +236,9 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
         threshold = thr_tab[cls_row, area_idx]
     margin = mar_tab[cls_row, area_idx]
     maxv = maxv_tab[area_idx]
+    if free_depth_m is not None:
+        free = check_shape(free_depth_m, ["N"], "free_depth_m")
+        depth = np.where(np.isfinite(clearance), depth, np.minimum(depth, free))
 
     status = decide_status(clearance, threshold, margin, depth, maxv,
                            require_column_to_surface=params.require_column_to_surface)

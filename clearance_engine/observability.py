@@ -5,14 +5,16 @@ it: the ray proves free space along its length and a surface at its end. The
 column below a conductor point is observed down to depth d when every depth
 slice from the conductor down to d is crossed by some ray (or holds a
 surface hit) within ``radius_m`` of the plumb line, with no gap longer than
-``gap_m``; it stops at the first surface. ``observed_depth_m`` feeds the
+``gap_m``; it stops at the first surface. ``free_depth_m`` asks more: a
+slice counts only when every voxel of its disk was crossed (or holds a
+hit); the judge takes it where no surface was measured. ``observed_depth_m`` feeds the
 judge, which never calls a column safe that was not observed deep enough
 (../shared/docs/recording-format.md, "Observability").
 
 Vectorized on a voxel grid over the conductors' plan extent: rays are clipped
 to the grid, sampled every half voxel, and marked free (or surface at their
-end); the plan is dilated by the column radius; each conductor reads its
-column of voxels downwards.
+end); each voxel takes what the plan disk of the column radius around it
+holds (_Grid.disk); each conductor reads its column of voxels downwards.
 """
 from __future__ import annotations
 
@@ -52,10 +54,15 @@ FREE, SURFACE = 1, 2
 @dataclass(frozen=True)
 class ColumnObservation:
     """depth_m (N,) float64: observed without a gap; reaches_surface (N,) bool:
-    the observed stretch ended on a surface hit (not on a gap)."""
+    the observed stretch ended on a surface hit (not on a gap); free_depth_m
+    (N,) float64: the same where a slice counts as seen only when rays
+    crossed or ended in every voxel of its disk (what free space alone may
+    prove: one ray through a disk proves nothing about a roof edge beside
+    it)."""
 
     depth_m: np.ndarray
     reaches_surface: np.ndarray
+    free_depth_m: np.ndarray
 
 
 def observed_depth(conductor_points_world, ray_origins_world, ray_ends_world,
@@ -85,15 +92,17 @@ def observe_columns(conductor_points_world, ray_origins_world, ray_ends_world,
         if len(orig) != len(ends):
             raise ClearanceError(f"ray_origins_world: {len(orig)} rows for {len(ends)} ray ends")
     depth = np.zeros(len(cond))
+    free_depth = np.zeros(len(cond))
     reached = np.zeros(len(cond), dtype=bool)
     ok_c = np.isfinite(cond).all(axis=1)
     ok_r = np.isfinite(ends).all(axis=1) & np.isfinite(orig).all(axis=1)
     if ok_c.any() and ok_r.any():
         grid = _Grid.around(cond[ok_c], params)
         occ = grid.mark(orig[ok_r], ends[ok_r], params)
-        occ = grid.dilate(occ, params.radius_m)
-        depth[ok_c], reached[ok_c] = grid.column_depth(occ, cond[ok_c], params)
-    return ColumnObservation(depth, reached)
+        some, every = grid.disk(occ, params.radius_m)
+        depth[ok_c], reached[ok_c] = grid.column_depth(some, cond[ok_c], params)
+        free_depth[ok_c], _ = grid.column_depth(every, cond[ok_c], params)
+    return ColumnObservation(depth, reached, free_depth)
 
 
 class _Grid:
@@ -169,15 +178,20 @@ class _Grid:
         idx = np.floor((pts - self.origin) / self.v + 0.5).astype(np.int64)
         return np.clip(idx, 0, np.array(self.shape) - 1)
 
-    def dilate(self, occ, radius_m) -> np.ndarray:
-        """Max over the plan disk of the column radius (SURFACE > FREE > 0)."""
+    def disk(self, occ, radius_m) -> tuple[np.ndarray, np.ndarray]:
+        """What the plan disk of the column radius around each voxel holds:
+        SURFACE where any of its voxels does, else FREE where some (first
+        grid) or every (second grid) voxel of it was seen, else 0."""
         r = int(np.floor(radius_m / self.v))
-        out = occ.copy()
+        some = occ.copy()                       # max: SURFACE > FREE > 0
+        every = occ > 0
         for dx in range(-r, r + 1):
             for dy in range(-r, r + 1):
                 if (dx or dy) and dx * dx + dy * dy <= r * r:
-                    np.maximum(out, _shift(occ, dx, dy), out=out)
-        return out
+                    shifted = _shift(occ, dx, dy)
+                    np.maximum(some, shifted, out=some)
+                    every &= shifted > 0
+        return some, np.where(some == SURFACE, SURFACE, every.astype(np.uint8) * FREE).astype(np.uint8)
 
     def column_depth(self, occ, cond, p: ColumnParams) -> np.ndarray:
         idx = self._index(cond)

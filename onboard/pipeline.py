@@ -131,6 +131,7 @@ class Perceived:
     (lines found only from the detector's band, see reconstruct_lines), else
     None. unmeasured_points_world: (U, 3) the matched ground points on a
     stereo ramp (seen, not measuring a height; judge.judge_frame), or None.
+    free_depth_m: (N,) the column depth seen over its whole disk, or None.
     """
 
     frame_ts: int
@@ -148,6 +149,7 @@ class Perceived:
     ray_labels: np.ndarray | None = None
     guidance_points_world: np.ndarray | None = None
     unmeasured_points_world: np.ndarray | None = None
+    free_depth_m: np.ndarray | None = None
 
 
 class Pipeline:
@@ -343,7 +345,8 @@ class Pipeline:
             camera_world=camera, timings_s=t, lines_seen=lines_seen, guidance_points_world=guide,
             ground_view=self.ground_view(k, pose, lr.shape[:2], camera),
             ray_ends_world=rays, ray_labels=g_cls[ok].astype(np.int64),
-            unmeasured_points_world=rays[~m])
+            unmeasured_points_world=rays[~m],
+            free_depth_m=obs.free_depth_m if obs is not None else np.zeros(0))
 
     def _ground(self, k, left, right, classes, roi):
         """Ground points (rectified camera frame) and classes, matched at ground_scale."""

@@ -492,3 +492,20 @@ def test_an_unmeasured_edge_above_the_measured_top_withholds_the_clearance():
         judge_one(20.0, g, lab, 20.0, unmeasured_points_world=np.zeros((3, 2)))
     with pytest.raises(ClearanceError, match="hidden_edge_m"):
         JudgeParams(hidden_edge_m=-1.0)
+
+
+def test_free_space_alone_must_be_seen_over_the_whole_disk():
+    g, lab = flat_ground(10.0, OTHER)
+    cond = np.array([[0.0, 0.0, 30.0], [50.0, 50.0, 30.0]])     # over ground / over nothing measured
+    j = judge_frame(1, cond, g, lab, RS, observed_depth_m=np.array([25.0, 25.0]),
+                    free_depth_m=np.array([2.0, 2.0]))
+    # a measured surface: the depth seen somewhere in the disk stands (20 m clear, seen to 20 m)
+    assert j.clearance_m[0] == pytest.approx(20.0) and j.status[0] == records.SAFE
+    # no surface: only the whole-disk depth may prove it free, 2 m is not enough
+    assert np.isnan(j.clearance_m[1]) and j.status[1] == records.UNVERIFIED
+    assert j.observed_depth_m[1] == 2.0
+    j = judge_frame(1, cond, g, lab, RS, observed_depth_m=np.array([25.0, 25.0]),
+                    free_depth_m=np.array([2.0, 25.0]))
+    assert j.status[1] == records.SAFE
+    with pytest.raises(ShapeError):
+        judge_frame(1, cond, g, lab, RS, observed_depth_m=np.array([25.0, 25.0]), free_depth_m=np.zeros(3))

@@ -61,6 +61,22 @@ def test_a_gap_in_the_rays_stops_the_observed_depth():
     assert not obs.reaches_surface.any()
 
 
+def test_free_space_over_part_of_the_disk_proves_only_that_part():
+    cam = np.array([20.0, -25.0, 35.0])
+    ground = _ground()
+    every_ray = ColumnParams(max_free_rays=10**7)      # (the default strides this sparse ground)
+    full = observe_columns(_line(), cam, ground, every_ray)
+    # rays everywhere: the whole disk is seen, free depth is the depth
+    assert np.allclose(full.free_depth_m, full.depth_m)
+    # only rays ending in a 0.5 m wide strip across the line at x = 20 +- 0.25:
+    # the conductor point there is crossed by them, but not its whole disk
+    strip = ground[np.abs(ground[:, 0] - 20.0) <= 0.25]
+    cond = np.array([[20.0, 0.0, 20.0]])
+    obs = observe_columns(cond, cam, strip, every_ray)
+    assert obs.depth_m[0] > 19 and obs.free_depth_m[0] < obs.depth_m[0]
+    assert obs.free_depth_m[0] <= 1.0
+
+
 def test_bad_input_and_nan_rows():
     cond = _line()
     cond[0] = np.nan
