@@ -205,6 +205,7 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
                 hidden = edge_alt > ground_alt + params.hidden_edge_m
     surface = np.isfinite(ground_alt)
     clearance = np.where(surface, cond[:, 2] - ground_alt, np.nan)
+    seen_depth = depth
     if column_reaches_surface is not None:
         reached = check_shape(column_reaches_surface, ["N"], "column_reaches_surface", dtype=bool)
         with np.errstate(invalid="ignore"):
@@ -232,12 +233,14 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
             drop = hidden & ~(clearance < threshold)
         ground_alt = np.where(drop, np.nan, ground_alt)
         clearance = np.where(drop, np.nan, clearance)
+        depth = np.where(drop, seen_depth, depth)      # not raised to a surface no longer judged
         cls_row = np.where(drop, n_cls, cls_row)
         threshold = thr_tab[cls_row, area_idx]
     margin = mar_tab[cls_row, area_idx]
     maxv = maxv_tab[area_idx]
     if free_depth_m is not None:
         free = check_shape(free_depth_m, ["N"], "free_depth_m")
+        check_same_length("conductor_points_world", cond, "free_depth_m", free)
         depth = np.where(np.isfinite(clearance), depth, np.minimum(depth, free))
 
     status = decide_status(clearance, threshold, margin, depth, maxv,

@@ -326,9 +326,9 @@ class Pipeline:
         ok = np.isfinite(g_rect).all(axis=1) & (g_cls < 5)      # 255: sky / none
         rays = self.rect_to_world(k, pose, g_rect[ok]) if ok.any() else np.empty((0, 3))
         # Every ray proves what it saw; only those off a depth edge measure a height.
-        m = g_measures[ok]
-        ground, labels = cell_medians(rays[m], g_cls[ok][m].astype(np.int64), cfg.ground_cell_m,
-                                      cfg.ground_cell_min_points)
+        measures = g_measures[ok]
+        ground, labels = cell_medians(rays[measures], g_cls[ok][measures].astype(np.int64),
+                                      cfg.ground_cell_m, cfg.ground_cell_min_points)
         t["ground_3d"] += time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -345,7 +345,7 @@ class Pipeline:
             camera_world=camera, timings_s=t, lines_seen=lines_seen, guidance_points_world=guide,
             ground_view=self.ground_view(k, pose, lr.shape[:2], camera),
             ray_ends_world=rays, ray_labels=g_cls[ok].astype(np.int64),
-            unmeasured_points_world=rays[~m],
+            unmeasured_points_world=rays[~measures],
             free_depth_m=obs.free_depth_m if obs is not None else np.zeros(0))
 
     def _ground(self, k, left, right, classes, roi):
