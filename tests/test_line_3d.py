@@ -630,3 +630,23 @@ def test_centres_without_profile_support_widen_sigma(side_view):
     same = EpipolarLineReconstructor(unsupported_sigma_normal_px=0.05).reconstruct_lines(
         cl, cr, CAL_2000, zero, zero, up_cam=up)
     assert np.median(same.sigma_z_m) < np.median(bare.sigma_z_m) / 2.0
+
+
+def test_profile_sampling_takes_more_points_than_remap_takes_in_one_row():
+    # a learned detector's centrelines can ask for more than 32767 samples at
+    # once (cv2.remap's map limit): laid out in rows, each sample is the same
+    import cv2
+
+    from clearance_engine.plugins.line_3d import _sample
+
+    rng = np.random.default_rng(3)
+    img = rng.random((96, 128)).astype(np.float32)
+    x, y = rng.uniform(-3, 130, 70_000), rng.uniform(-3, 99, 70_000)
+    got = _sample(img, x, y)
+    ref = np.concatenate([
+        cv2.remap(img, x[i:i + 20_000].astype(np.float32)[:, None], y[i:i + 20_000].astype(np.float32)[:, None],
+                  cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0).ravel()
+        for i in range(0, len(x), 20_000)])
+    assert got.shape == x.shape and np.array_equal(got, ref.astype(np.float64))
+    grid = _sample(img, x[:60].reshape(6, 10), y[:60].reshape(6, 10))
+    assert grid.shape == (6, 10) and np.array_equal(grid.ravel(), ref[:60])

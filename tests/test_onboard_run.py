@@ -148,6 +148,27 @@ def test_unpaced_replay_processes_every_frame_set(tmp_path):
     assert len(set(p.seen)) == 3 * N_FLIGHT and p.seen == sorted(p.seen)
 
 
+class FlakyPerception(SlowPerception):
+    """A backend that raises a non-ClearanceError on every third frame set."""
+
+    def perceive(self, fs):
+        if len(self.seen) % 3 == 1:
+            self.seen.append(int(fs.frame_ts_ns))
+            raise RuntimeError("remap: map too large\nsecond line")
+        return super().perceive(fs)
+
+
+def test_a_backend_failing_on_one_frame_set_degrades_it_and_the_run_goes_on(tmp_path):
+    p = FlakyPerception(0.0)
+    s = run_flight(FLIGHT, tmp_path / "f.db", loops=2, pipeline=p)
+    failed = sum(1 for i in range(len(p.seen)) if i % 3 == 1)
+    assert failed >= 1 and s.degraded == {"perception": failed} and s.judged == 2 * N_FLIGHT - failed
+    assert s.stop_reason is None or "error" not in str(s.stop_reason)
+    with FindingsStore(tmp_path / "f.db", create=False) as st:
+        reasons = [f["degraded_reason"] for f in st.frames(st.runs()[0]["id"]) if f["degraded_reason"]]
+    assert reasons == ["perception: backend error RuntimeError: remap: map too large"] * failed
+
+
 def test_paced_replay_drops_stale_frame_sets_oldest_first(tmp_path):
     # the recording at 20x: frame sets 10 ms apart within a hover; 0.15 s each to process
     p = SlowPerception(0.15)
