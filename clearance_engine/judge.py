@@ -52,7 +52,6 @@ reported.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -192,6 +191,10 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
         chainage = check_shape(chainage_m, ["N"], "chainage_m")
         check_same_length("conductor_points_world", cond, "chainage_m", chainage)
     area_idx, area_names = _area_index(area, n)
+    free = None
+    if free_depth_m is not None:
+        free = check_shape(free_depth_m, ["N"], "free_depth_m")
+        check_same_length("conductor_points_world", cond, "free_depth_m", free)
 
     ground_alt, cls = ground_below(cond, ground, labels, params)
     hidden = np.zeros(n, dtype=bool)
@@ -199,8 +202,7 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
         edges = check_shape(unmeasured_points_world, ["K", 3], "unmeasured_points_world")
         if len(edges) and np.isfinite(ground_alt).any():
             # direct support only: a fill from neighbouring cells is no evidence here
-            direct = dataclasses.replace(params, min_fill_cells=np.iinfo(np.int32).max)
-            edge_alt, _ = ground_below(cond, edges, np.zeros(len(edges), dtype=np.int64), direct)
+            edge_alt, _ = ground_below(cond, edges, np.zeros(len(edges), dtype=np.int64), params, fill=False)
             with np.errstate(invalid="ignore"):
                 hidden = edge_alt > ground_alt + params.hidden_edge_m
     surface = np.isfinite(ground_alt)
@@ -238,9 +240,7 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
         threshold = thr_tab[cls_row, area_idx]
     margin = mar_tab[cls_row, area_idx]
     maxv = maxv_tab[area_idx]
-    if free_depth_m is not None:
-        free = check_shape(free_depth_m, ["N"], "free_depth_m")
-        check_same_length("conductor_points_world", cond, "free_depth_m", free)
+    if free is not None:
         depth = np.where(np.isfinite(clearance), depth, np.minimum(depth, free))
 
     status = decide_status(clearance, threshold, margin, depth, maxv,
@@ -284,8 +284,9 @@ def decide_status(clearance_m, threshold_m, margin_m, observed_depth_m, max_vert
 
 
 def ground_below(cond: np.ndarray, ground: np.ndarray, labels: np.ndarray,
-                 params: JudgeParams = JudgeParams()) -> tuple[np.ndarray, np.ndarray]:
-    """Top of what stands below each conductor point.
+                 params: JudgeParams = JudgeParams(), fill: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Top of what stands below each conductor point (direct support, then,
+    with ``fill``, the fill).
 
     cond:   (N, 3) float64, conductor points, world frame.
     ground: (M, 3) float64, ground points, world frame.
@@ -375,7 +376,7 @@ def ground_below(cond: np.ndarray, ground: np.ndarray, labels: np.ndarray,
 
     # --- fill: mean of the neighbouring cells' tops -------------------------
     need = np.flatnonzero(~direct)
-    if need.size:
+    if fill and need.size:
         offs = np.arange(-reach_f - 1, reach_f + 2)
         odx = np.repeat(offs, len(offs))
         ody = np.tile(offs, len(offs))

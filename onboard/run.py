@@ -482,8 +482,8 @@ def _process(fs, t_read, pipeline, engine, summary, stage_times, totals, lines, 
         except ClearanceError as exc:
             reason = f"perception: {exc}"
         except Exception as exc:     # a backend failing on one frame set must not end the flight
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-            reason = f"perception: backend error {type(exc).__name__}: {first}"
+            text = str(exc).strip()
+            reason = f"perception: backend error {type(exc).__name__}: {text.splitlines()[0] if text else ''}"
     if perceived is None:
         key = reason.split(":")[0].split(" (")[0]
         summary.degraded[key] = summary.degraded.get(key, 0) + 1

@@ -554,21 +554,17 @@ def _tangents(pts: np.ndarray, k: int) -> np.ndarray:
     return t / np.where(nt > 0, nt, 1.0)
 
 
-_REMAP_WIDTH = 4096       # cv2.remap maps must stay under 32767 rows and columns
+_REMAP_ROWS = 32000       # cv2.remap maps must stay under 32767 rows
 
 
 def _sample(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Bilinear samples of ``img`` at (x, y), 0 outside; any number of them
-    (laid out in rows of _REMAP_WIDTH for remap; each sample is independent)."""
-    n = x.size
-    rows = max(1, -(-n // _REMAP_WIDTH))
-    mx = np.full(rows * _REMAP_WIDTH if n > _REMAP_WIDTH else n, -1.0, np.float32)
-    my = mx.copy()
-    mx[:n], my[:n] = x.ravel(), y.ravel()
-    shape = (rows, _REMAP_WIDTH) if n > _REMAP_WIDTH else (n, 1)
-    out = cv2.remap(img, mx.reshape(shape), my.reshape(shape), cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    return out.ravel()[:n].reshape(x.shape).astype(np.float64)
+    """Bilinear samples of ``img`` at (x, y), 0 outside, any number of them."""
+    mx = x.astype(np.float32).reshape(-1, 1)
+    my = y.astype(np.float32).reshape(-1, 1)
+    out = [cv2.remap(img, mx[i:i + _REMAP_ROWS], my[i:i + _REMAP_ROWS], cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=0).ravel()
+           for i in range(0, max(len(mx), 1), _REMAP_ROWS)]
+    return np.concatenate(out).reshape(x.shape).astype(np.float64)
 
 
 def _vertex(a, c, e):

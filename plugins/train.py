@@ -286,31 +286,19 @@ def median_frequency_weights(sources: dict, num_classes: int = 5) -> list[float]
     return [float(v) for v in np.where(f > 0, np.clip(w, 0.1, 10.0), 0.0)]
 
 
-def _weights_doc(path: Path) -> dict:
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:                 # torch raises several kinds for a bad file
-        raise ClearanceError(f"{path}: not a readable weights file ({e})") from None
+def _init_weights(path: Path, cfg: TrainConfig) -> tuple[dict, dict]:
+    """State dict and training metadata of weights file ``path`` (one load),
+    its architecture checked against ``cfg``'s; errors name the file."""
+    from .learned import load_weights
 
-
-def _weights_meta(path: Path) -> dict:
-    doc = _weights_doc(path)
-    try:
-        return json.loads(doc.get("meta", "{}"))
-    except (TypeError, ValueError):
-        return {}
-
-
-def _init_state(path: Path, cfg: TrainConfig) -> dict:
-    """The state dict of weights file ``path``, checked against ``cfg``'s architecture."""
-    doc = _weights_doc(path)
-    want = {"format": FORMATS[cfg.task], "width": float(cfg.width)}
+    _, doc = load_weights(path, FORMATS[cfg.task])
+    want = {"width": float(cfg.width)}
     if cfg.task == "detection":
         want |= {"refine_channels": int(cfg.refine_channels), "head_stride": int(cfg.head_stride)}
     for key, value in want.items():
         if doc.get(key) != value:
             raise ClearanceError(f"{path}: {key} is {doc.get(key)!r}, the training options give {value!r}")
-    return doc["state_dict"]
+    return doc["state_dict"], json.loads(doc.get("meta", "{}"))
 
 
 def _config_key(cfg: TrainConfig) -> str:
@@ -340,8 +328,9 @@ def train(cfg: TrainConfig, data, out: Path, resume: bool = False, meta: dict | 
     opt, sched = make_optimizer(model, cfg)
     start, history = 0, []
     if init is not None and not resume:
-        model.load_state_dict(_init_state(Path(init), cfg))
-        meta = dict(meta or {}, initialised_from=str(init), initialised_from_meta=_weights_meta(Path(init)))
+        state, init_meta = _init_weights(Path(init), cfg)
+        model.load_state_dict(state)
+        meta = dict(meta or {}, initialised_from=str(init), initialised_from_meta=init_meta)
         log(f"initialised from {init}")
     if resume:
         if not ckpt.is_file():

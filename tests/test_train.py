@@ -117,11 +117,11 @@ def test_init_fine_tunes_from_a_weights_file(tmp_path):
     with pytest.raises(ClearanceError, match=r"base\.pt: width"):
         tr.train(tr.TrainConfig("detection", **dict(TINY, width=0.25)), data, tmp_path / "x.pt",
                  init=tmp_path / "base.pt")
-    with pytest.raises(ClearanceError, match=r"base\.pt: format"):
+    with pytest.raises(ClearanceError, match=r"base\.pt: not a clearance-seg-net/1 weights file"):
         tr.train(tr.TrainConfig("segmentation", **dict(TINY, crop_px=32)), _seg_sources(), tmp_path / "x.pt",
                  init=tmp_path / "base.pt")
     (tmp_path / "bad.pt").write_bytes(b"not torch")
-    with pytest.raises(ClearanceError, match="bad.pt: not a readable weights file"):
+    with pytest.raises(ClearanceError, match="bad.pt: not a loadable weights file"):
         tr.train(tr.TrainConfig("detection", **TINY), data, tmp_path / "x.pt", init=tmp_path / "bad.pt")
 
 
