@@ -17,7 +17,8 @@ MAE / p95 m: against the truth directly below (groundtruth/conductors.csv);
 MAE@r / p95@r: against the judge's measurand, the highest true surface within
 its support radius (groundtruth/support.csv; nan for a flight without it);
 f.safe@r: measurements judged safe where that surface breaks its class's rule
-(-1 without support.csv).
+(-1 without support.csv). Then each flight's status counts and per-stage
+latency. --learned: the chain with the learned backends.
 """
 from __future__ import annotations
 
@@ -36,6 +37,8 @@ def main(argv=None) -> int:
     ap.add_argument("--dir", action="append", default=[], help="an existing flight folder")
     ap.add_argument("--keyframes", type=int, default=6)
     ap.add_argument("--ground-scale", type=float, default=None, help="PipelineConfig.ground_scale")
+    ap.add_argument("--learned", action="store_true",
+                    help="the learned line detector and ground segmenter instead of the registry's defaults")
     ap.add_argument("--cold-heap", action="store_true",
                     help="leave glibc's allocator at its defaults (onboard run keeps the heap warm)")
     args = ap.parse_args(argv)
@@ -57,7 +60,10 @@ def main(argv=None) -> int:
         path = cached_flight(scene, int(seed), profile, keyframes=args.keyframes)
         print(f"# {spec}: {path} ({time.perf_counter() - t0:.0f} s to render or find)", file=sys.stderr)
         flights.append((spec, path))
-    config = PipelineConfig() if args.ground_scale is None else PipelineConfig(ground_scale=args.ground_scale)
+    options = {} if args.ground_scale is None else {"ground_scale": args.ground_scale}
+    if args.learned:
+        options |= {"line_detector": "learned", "ground_segmenter": "learned"}
+    config = PipelineConfig(**options)
 
     head = (f"{'flight':<26} {'meas':>5} {'w/clr':>5} {'on-cond%':>8} {'MAE m':>6} {'p95 m':>6} "
             f"{'bias m':>7} {'MAE@r m':>7} {'p95@r m':>7} {'violating':>9} {'confirmed':>9} {'suspected':>9} {'false trk':>9} {'false safe':>10} {'f.safe@r':>8} "
@@ -77,9 +83,12 @@ def main(argv=None) -> int:
               f"{len(ev.violating_obstacles):>9} {len(ev.found_confirmed):>9} {len(ev.found_suspected):>9} "
               f"{len(ev.false_tracks):>9} "
               f"{ev.false_safe:>10} {ev.false_safe_support:>8} {ev.safe_near_violation:>9} {lat:>7.2f}", flush=True)
-        stages.append((name, summary.stage_latency_s))
+        stages.append((name, summary.stage_latency_s, summary.status_counts))
+    print("\nstatus counts (violation / warning / safe / unverified)")
+    for name, _, counts in stages:
+        print(f"{name:<26} " + " / ".join(str(counts[k]) for k in ("violation", "warning", "safe", "unverified")))
     print("\nper-stage latency, median s (p95)")
-    for name, per in stages:
+    for name, per, _ in stages:
         print(f"{name:<26} " + "  ".join(f"{st} {v['median']:.3f} ({v['p95']:.3f})" for st, v in per.items()))
     return 0
 
