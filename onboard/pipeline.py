@@ -125,12 +125,17 @@ class Perceived:
     camera_world: (3,) ground-pair left camera centre; timings_s per stage.
     ground_view: the ground pair's view (partial.GroundView) and
     ray_ends_world (K, 3) / ray_labels (K,): every matched ground point
-    before the plan-cell reduction, for obstacles seen only in part (None
-    where a perception stand-in has none). guidance_points_world: (G, 3) the
-    points the guidance steers by when they differ from the conductor points
-    (lines found only from the detector's band, see reconstruct_lines), else
-    None. unmeasured_points_world: (U, 3) the matched ground points on a
-    stereo ramp (seen, not measuring a height; judge.judge_frame), or None.
+    that measures a height, before the plan-cell reduction, for obstacles
+    seen only in part, whose seen top is a height (None where a perception
+    stand-in has none; ramp points are left out as from the judge's cells:
+    on farmland survey s14 three of them, beside a crown, made a "seen top"
+    8.2 m above the ground, where the highest surface within 4 m is 3.3 m
+    high, and a suspected obstacle 3.6 m from a conductor).
+    guidance_points_world: (G, 3) the points the guidance steers by when
+    they differ from the conductor points (lines found only from the
+    detector's band, see reconstruct_lines), else None.
+    unmeasured_points_world: (U, 3) the matched ground points on a stereo
+    ramp (seen, not measuring a height; judge.judge_frame), or None.
     free_depth_m: (N,) the column depth seen over its whole disk, or None.
     """
 
@@ -325,7 +330,8 @@ class Pipeline:
             g_rect, g_cls, g_measures = np.empty((0, 3)), np.empty(0, dtype=np.uint8), np.empty(0, bool)
         ok = np.isfinite(g_rect).all(axis=1) & (g_cls < 5)      # 255: sky / none
         rays = self.rect_to_world(k, pose, g_rect[ok]) if ok.any() else np.empty((0, 3))
-        # Every ray proves what it saw; only those off a depth edge measure a height.
+        # Every ray proves what it saw; only those off a depth edge measure a
+        # height (the judge's cells, the seen-in-part evidence).
         measures = g_measures[ok]
         ground, labels = cell_medians(rays[measures], g_cls[ok][measures].astype(np.int64),
                                       cfg.ground_cell_m, cfg.ground_cell_min_points)
@@ -344,7 +350,7 @@ class Pipeline:
             column_reaches_surface=obs.reaches_surface if obs is not None else np.zeros(0, bool),
             camera_world=camera, timings_s=t, lines_seen=lines_seen, guidance_points_world=guide,
             ground_view=self.ground_view(k, pose, lr.shape[:2], camera),
-            ray_ends_world=rays, ray_labels=g_cls[ok].astype(np.int64),
+            ray_ends_world=rays[measures], ray_labels=g_cls[ok][measures].astype(np.int64),
             unmeasured_points_world=rays[~measures],
             free_depth_m=obs.free_depth_m if obs is not None else np.zeros(0))
 

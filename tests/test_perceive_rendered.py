@@ -1,0 +1,58 @@
+"""The default perception chain on one full-scale rendered survey frame set,
+against the simulator's ground truth (the end-to-end figures of
+docs/RESULTS.md come from whole flights: benchmarks/eval_flights.py)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clearance_engine.corridor import load_corridor
+from clearance_engine.evaluation import _nearest, true_conductors
+from clearance_engine.fixtures import sim
+from clearance_engine.onboard.flight import open_flight
+from clearance_engine.onboard.pipeline import Pipeline, PipelineConfig
+from clearance_engine.onboard.run import build_registry
+from clearance_engine.onboard.sources import RecordedFlightSource
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def perceived(tmp_path_factory):
+    """Farmland survey, seed 1, its first frame set: conductors over a crown."""
+    flight = tmp_path_factory.mktemp("render") / "farmland-survey-s1"
+    sim.write_flight(flight, "farmland", seed=1, profile="survey", keyframes=1, frames_per_keyframe=1,
+                     scale=1.0, masks=False)
+    source = RecordedFlightSource(open_flight(flight))
+    corridor = load_corridor(flight / "corridor.yaml")
+    pipe = Pipeline(source.rig, corridor, PipelineConfig(), registry=build_registry())
+    try:
+        out = pipe.perceive(next(iter(source)))
+    finally:
+        pipe.close()
+    _, true_pts, _, _ = true_conductors(flight, corridor.to_world)
+    return out, true_pts
+
+
+def test_conductor_points_lie_on_the_true_conductors(perceived):
+    p, true_pts = perceived
+    cond = p.conductor_points_world
+    assert len(cond) >= 20
+    nearest, dist = _nearest(cond, true_pts)
+    assert np.mean(dist <= 0.5) >= 0.95
+    dz = cond[:, 2] - true_pts[nearest, 2]
+    # per-line height errors of 0.05-0.1 m (RESULTS); the median over the frame set
+    assert np.median(np.abs(dz)) < 0.15
+
+
+def test_ramp_points_are_seen_but_measure_no_height(perceived):
+    """Every matched ray is either a measuring ray end (the judge's cells and
+    the seen-in-part evidence) or an unmeasured ramp point, never both."""
+    p, _ = perceived
+    ends, ramp, cells = p.ray_ends_world, p.unmeasured_points_world, p.ground_points_world
+    assert len(ends) > 1000 and len(ramp) > 100 and len(cells) > 100
+    assert len(ends) == len(p.ray_labels)
+    as_set = {tuple(r) for r in ends}
+    assert not any(tuple(r) in as_set for r in ramp)
+    # each cell is the median point of some measuring rays
+    assert all(tuple(r) in as_set for r in cells)
