@@ -37,6 +37,8 @@ def main(argv=None) -> int:
     ap.add_argument("--dir", action="append", default=[], help="an existing flight folder")
     ap.add_argument("--keyframes", type=int, default=6)
     ap.add_argument("--ground-scale", type=float, default=None, help="PipelineConfig.ground_scale")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="another numeric PipelineConfig field, e.g. --set ground_cell_m=0.35")
     ap.add_argument("--learned", action="store_true",
                     help="the learned line detector and ground segmenter instead of the registry's defaults")
     ap.add_argument("--cold-heap", action="store_true",
@@ -61,6 +63,7 @@ def main(argv=None) -> int:
         print(f"# {spec}: {path} ({time.perf_counter() - t0:.0f} s to render or find)", file=sys.stderr)
         flights.append((spec, path))
     options = {} if args.ground_scale is None else {"ground_scale": args.ground_scale}
+    options |= _fields(args.set, PipelineConfig)
     if args.learned:
         options |= {"line_detector": "learned", "ground_segmenter": "learned"}
     config = PipelineConfig(**options)
@@ -91,6 +94,24 @@ def main(argv=None) -> int:
     for name, per, _ in stages:
         print(f"{name:<26} " + "  ".join(f"{st} {v['median']:.3f} ({v['p95']:.3f})" for st, v in per.items()))
     return 0
+
+
+def _fields(pairs: list[str], config_cls) -> dict:
+    """``FIELD=VALUE`` pairs of numeric fields of ``config_cls``; exits with a
+    message naming the pair otherwise."""
+    import dataclasses
+
+    numeric = {f.name: f.type for f in dataclasses.fields(config_cls) if f.type in ("int", "float", int, float)}
+    out = {}
+    for pair in pairs:
+        name, _, value = pair.partition("=")
+        if name not in numeric:
+            sys.exit(f"--set {pair}: not a numeric PipelineConfig field (fields: {', '.join(sorted(numeric))})")
+        try:
+            out[name] = int(value) if numeric[name] in ("int", int) else float(value)
+        except ValueError:
+            sys.exit(f"--set {pair}: '{value}' is not a number")
+    return out
 
 
 if __name__ == "__main__":

@@ -582,12 +582,12 @@ def _subpixel(pts: np.ndarray, prob: np.ndarray, k: int, half_px: float = 3.0) -
     Where the five samples across the chain have a peak, the parabola
     through it, refined twice by the parabola through samples 0.5 px
     apart about the estimate: the peak of the profile, which background
-    texture a few pixels off the line does not move. Measured on the
-    rendered survey flights (farmland s1 / s13 / s14, village s7,
-    riverhill s12): the mean per-line disparity error of the lower pair's
-    conductors fell from 0.034-0.065 px to 0.026-0.052 px, the line
-    height error 0.058-0.111 m -> 0.045-0.089 m, against the earlier
-    centroid over +-3 px. Where there is no peak (a flat-topped profile: a
+    texture a few pixels off the line does not move. Measured with
+    benchmarks/line_errors.py on the rendered survey flights farmland s1 /
+    s13 / s14, village s7, riverhill s12: the mean per-line disparity
+    error of the lower pair's conductors fell from 0.034-0.065 px to
+    0.026-0.052 px, the line height error 0.058-0.111 m -> 0.045-0.089 m,
+    against the centroid over +-3 px used before. Where there is no peak (a flat-topped profile: a
     resampled mask, a thick line's probability band) twice the centroid
     of the profile over ``+-half_px`` around the estimate, above the
     profile's lowest sample, which is unbiased for any symmetric shape."""
