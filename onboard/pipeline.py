@@ -60,7 +60,15 @@ class PipelineConfig:
     ground_cell_m / ground_cell_min_points: matched ground points are reduced
     to the median point of each plan cell holding enough of them (the judge
     takes the highest point near a plumb line, and the highest of thousands
-    of noisy stereo points is mostly noise); line_mask_margin_px: detected
+    of noisy stereo points is mostly noise); 6 points: on five rendered
+    survey flights (benchmarks/cell_reliability.py) a cell's median lay more
+    than 0.5 m off the true surface in 24-54 % of cells of 1-2 points,
+    5.9-37 % of 3, 3.2-27 % of 4-5, 1.5-16 % of 6-7 and 0.7-7.7 % of 8-11
+    (riverhill's slopes the worst); 3 -> 6 cut MAE@r by up to 0.054 m end
+    to end, 8 and 10 by up to 0.019 / 0.028 m more, but each cost more of
+    the violating measurements (farmland s1: 45 / 34 / 29 / 24; RESULTS); a
+    sparser cell's median is seen but measures nothing, so it goes to the
+    judge as unmeasured; line_mask_margin_px: detected
     conductor pixels of the ground pair, widened by this, are not matched as
     ground (the conductor itself would become the surface below it);
     ground_options: constructor options of the ground reconstructor, by
@@ -101,7 +109,7 @@ class PipelineConfig:
     conductor_step_m: float = 0.5
     ground_scale: float = 0.5
     ground_cell_m: float = 0.25
-    ground_cell_min_points: int = 3
+    ground_cell_min_points: int = 6
     line_mask_margin_px: int = 6
     line_plan_gate_m: float = 3.0
     pair_threads: int = 2
@@ -135,7 +143,8 @@ class Perceived:
     they differ from the conductor points (lines found only from the
     detector's band, see reconstruct_lines), else None.
     unmeasured_points_world: (U, 3) the matched ground points on a stereo
-    ramp (seen, not measuring a height; judge.judge_frame), or None.
+    ramp, then the medians of cells too sparse to measure (seen, not
+    measuring a height; judge.judge_frame), or None.
     free_depth_m: (N,) the column depth seen over its whole disk, or None.
     """
 
@@ -333,8 +342,8 @@ class Pipeline:
         # Every ray proves what it saw; only those off a depth edge measure a
         # height (the judge's cells, the seen-in-part evidence).
         measures = g_measures[ok]
-        ground, labels = cell_medians(rays[measures], g_cls[ok][measures].astype(np.int64),
-                                      cfg.ground_cell_m, cfg.ground_cell_min_points)
+        ground, labels, sparse = cell_medians(rays[measures], g_cls[ok][measures].astype(np.int64),
+                                              cfg.ground_cell_m, cfg.ground_cell_min_points)
         t["ground_3d"] += time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -351,7 +360,7 @@ class Pipeline:
             camera_world=camera, timings_s=t, lines_seen=lines_seen, guidance_points_world=guide,
             ground_view=self.ground_view(k, pose, lr.shape[:2], camera),
             ray_ends_world=rays[measures], ray_labels=g_cls[ok][measures].astype(np.int64),
-            unmeasured_points_world=rays[~measures],
+            unmeasured_points_world=np.vstack([rays[~measures], sparse]),
             free_depth_m=obs.free_depth_m if obs is not None else np.zeros(0))
 
     def _ground(self, k, left, right, classes, roi):
@@ -554,15 +563,18 @@ def cross_profile(image: np.ndarray, centreline: np.ndarray, band_px: int = 3,
 
 
 def cell_medians(points_world: np.ndarray, labels: np.ndarray, cell_m: float, min_points: int
-                 ) -> tuple[np.ndarray, np.ndarray]:
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The median-height point of each plan cell of ``cell_m`` holding at least
-    ``min_points`` points, with its label; (K, 3) float64 and (K,) int64.
+    ``min_points`` points, with its label; (K, 3) float64 and (K,) int64; then
+    (S, 3) the median point of each sparser cell.
 
     Per cell the point whose height is the median is kept (an actual
-    measurement, so its class stays its own)."""
+    measurement, so its class stays its own). A sparse cell's median measures
+    nothing, but it was seen: the caller hands it to the judge as unmeasured
+    (a thin crown top seen by a few rays still hides what lies below it)."""
     pts = check_shape(points_world, ["N", 3], "points_world")
     if len(pts) == 0:
-        return np.empty((0, 3)), np.empty(0, dtype=np.int64)
+        return np.empty((0, 3)), np.empty(0, dtype=np.int64), np.empty((0, 3))
     ij = np.floor(pts[:, :2] / cell_m).astype(np.int64)
     ij -= ij.min(axis=0)
     key = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
@@ -571,8 +583,8 @@ def cell_medians(points_world: np.ndarray, labels: np.ndarray, cell_m: float, mi
     start = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
     count = np.diff(np.r_[start, len(ks)])
     full = count >= min_points
-    mid = order[start[full] + count[full] // 2]
-    return pts[mid], np.asarray(labels)[mid]
+    mid = order[start + count // 2]
+    return pts[mid[full]], np.asarray(labels)[mid[full]], pts[mid[~full]]
 
 
 @dataclass(frozen=True)

@@ -45,14 +45,28 @@ def test_conductor_points_lie_on_the_true_conductors(perceived):
     assert np.median(np.abs(dz)) < 0.15
 
 
-def test_ramp_points_are_seen_but_measure_no_height(perceived):
-    """Every matched ray is either a measuring ray end (the judge's cells and
-    the seen-in-part evidence) or an unmeasured ramp point, never both."""
+def test_ramp_points_and_sparse_cells_are_seen_but_measure_no_height(perceived):
+    """Every matched ray is either a measuring ray end (the seen-in-part
+    evidence) or an unmeasured ramp point, never both; the judge's cells are
+    medians of cells holding enough measuring rays, and the median of every
+    sparser cell is handed over as unmeasured."""
     p, _ = perceived
-    ends, ramp, cells = p.ray_ends_world, p.unmeasured_points_world, p.ground_points_world
-    assert len(ends) > 1000 and len(ramp) > 100 and len(cells) > 100
+    cfg = PipelineConfig()
+    ends, unmeasured, cells = p.ray_ends_world, p.unmeasured_points_world, p.ground_points_world
+    assert len(ends) > 1000 and len(cells) > 100
     assert len(ends) == len(p.ray_labels)
     as_set = {tuple(r) for r in ends}
-    assert not any(tuple(r) in as_set for r in ramp)
-    # each cell is the median point of some measuring rays
+    measuring = np.array([tuple(r) in as_set for r in unmeasured])
+    assert (~measuring).sum() > 100                 # ramp points
+    sparse = unmeasured[measuring]
+    assert len(sparse) > 10
+    cell_of = np.floor(ends[:, :2] / cfg.ground_cell_m).astype(np.int64)
+    keys, counts = np.unique(cell_of, axis=0, return_counts=True)
+    count = {tuple(k): c for k, c in zip(keys.tolist(), counts.tolist())}
+
+    def rays_in_cell(pts):
+        return np.array([count[tuple(k)] for k in np.floor(pts[:, :2] / cfg.ground_cell_m).astype(np.int64).tolist()])
+
     assert all(tuple(r) in as_set for r in cells)
+    assert (rays_in_cell(cells) >= cfg.ground_cell_min_points).all()
+    assert (rays_in_cell(sparse) < cfg.ground_cell_min_points).all()

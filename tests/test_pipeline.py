@@ -16,19 +16,53 @@ def test_cell_medians_keeps_the_median_point_of_each_full_cell():
     b = np.array([[1.1, 1.1, 30.0], [1.2, 1.2, 31.0]])
     pts = np.vstack([a, b])
     labels = np.r_[np.ones(101, int), np.full(2, 2)]
-    out, lab = cell_medians(pts, labels, 0.25, 3)
+    out, lab, sparse = cell_medians(pts, labels, 0.25, 3)
     assert out.shape == (1, 3) and lab.tolist() == [1]
+    # the thin cell measures nothing but is handed back as seen: its median point
+    assert sparse.shape == (1, 3) and sparse[0, 2] == 31.0
     assert out[0, 2] == pytest.approx(np.median(a[:, 2]))
     # The maximum of the raw points lies far above the surface; the median does not.
     assert a[:, 2].max() > 11.0 and abs(out[0, 2] - 10.0) < 0.2
 
 
 def test_cell_medians_empty_and_single_point_cells():
-    out, lab = cell_medians(np.empty((0, 3)), np.empty(0, int), 0.25, 1)
-    assert out.shape == (0, 3) and lab.shape == (0,)
+    out, lab, sparse = cell_medians(np.empty((0, 3)), np.empty(0, int), 0.25, 1)
+    assert out.shape == (0, 3) and lab.shape == (0,) and sparse.shape == (0, 3)
     pts = np.array([[0.1, 0.1, 1.0], [5.1, 5.1, 2.0]])
-    out, _ = cell_medians(pts, np.zeros(2, int), 0.25, 1)
-    assert sorted(out[:, 2].tolist()) == [1.0, 2.0]
+    out, _, sparse = cell_medians(pts, np.zeros(2, int), 0.25, 1)
+    assert sorted(out[:, 2].tolist()) == [1.0, 2.0] and len(sparse) == 0
+
+
+def test_sparse_cells_measure_nothing_but_withhold_the_clearance_beside_them():
+    """Cells too thin to measure are dropped from the surface; their medians,
+    handed to the judge as unmeasured, withhold the clearance to the field
+    beside them (the crown's rays also end the observed column above it)."""
+    from clearance_engine import records
+    from clearance_engine.judge import judge_frame
+    from tests.test_judge import RS, TREE
+
+    g = (np.arange(-12, 12) + 0.5) * 0.25          # cell centres, 0.25 m cells
+    xx, yy = np.meshgrid(g, g)
+    centres = np.column_stack([xx.ravel(), yy.ravel()])
+    rng = np.random.default_rng(7)
+    crown = np.hypot(centres[:, 0], centres[:, 1]) < 0.45
+    per_cell = np.where(crown, 4, 8)                  # the crown's rays: too few per cell
+    xy = np.repeat(centres, per_cell, axis=0) + rng.uniform(-0.1, 0.1, (per_cell.sum(), 2))
+    z = np.where(np.repeat(crown, per_cell), 17.0, 10.0) + rng.normal(0, 0.05, per_cell.sum())
+    rays = np.column_stack([xy, z])
+    cells, labels, sparse = cell_medians(rays, np.full(len(rays), TREE), 0.25, 6)
+    assert len(cells) == (~crown).sum() and len(sparse) == crown.sum()
+    assert cells[:, 2].max() < 11.0 and sparse[:, 2].min() > 16.0
+
+    cond = np.array([[0.0, 0.0, 20.0]])
+    # As observed: the crown's rays end 3 m below the conductor. The column
+    # check alone keeps it from safe; the hand-over also withholds the field's
+    # 10 m, which is not the clearance.
+    seen_to_crown = dict(observed_depth_m=np.array([3.0]), column_reaches_surface=np.array([True]))
+    dropped = judge_frame(1, cond, cells, labels, RS, **seen_to_crown)
+    assert dropped.status[0] == records.UNVERIFIED and dropped.clearance_m[0] == pytest.approx(10.0, abs=0.1)
+    seen = judge_frame(1, cond, cells, labels, RS, unmeasured_points_world=sparse, **seen_to_crown)
+    assert seen.status[0] == records.UNVERIFIED and np.isnan(seen.clearance_m[0])
 
 
 class _Fake:
