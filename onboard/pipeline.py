@@ -342,8 +342,8 @@ class Pipeline:
         # Every ray proves what it saw; only those off a depth edge measure a
         # height (the judge's cells, the seen-in-part evidence).
         measures = g_measures[ok]
-        ground, labels, sparse = cell_medians(rays[measures], g_cls[ok][measures].astype(np.int64),
-                                              cfg.ground_cell_m, cfg.ground_cell_min_points)
+        ends, end_labels = rays[measures], g_cls[ok][measures].astype(np.int64)
+        ground, labels, sparse = cell_medians(ends, end_labels, cfg.ground_cell_m, cfg.ground_cell_min_points)
         t["ground_3d"] += time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -359,7 +359,7 @@ class Pipeline:
             column_reaches_surface=obs.reaches_surface if obs is not None else np.zeros(0, bool),
             camera_world=camera, timings_s=t, lines_seen=lines_seen, guidance_points_world=guide,
             ground_view=self.ground_view(k, pose, lr.shape[:2], camera),
-            ray_ends_world=rays[measures], ray_labels=g_cls[ok][measures].astype(np.int64),
+            ray_ends_world=ends, ray_labels=end_labels,
             unmeasured_points_world=np.vstack([rays[~measures], sparse]),
             free_depth_m=obs.free_depth_m if obs is not None else np.zeros(0))
 

@@ -567,6 +567,12 @@ def _sample(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.concatenate(out).reshape(x.shape).astype(np.float64)
 
 
+def _across(prob: np.ndarray, pts: np.ndarray, nrm: np.ndarray, offs: np.ndarray) -> np.ndarray:
+    """(n, len(offs)) samples of ``prob`` at ``pts + offs * nrm`` (across each point's line)."""
+    return _sample(prob, (pts[:, 0:1] + offs * nrm[:, 0:1]).ravel(),
+                   (pts[:, 1:2] + offs * nrm[:, 1:2]).ravel()).reshape(len(pts), len(offs))
+
+
 def _vertex(a, c, e):
     """Offset of the parabola's peak through three samples at -1, 0, 1."""
     den = a - 2 * c + e
@@ -594,9 +600,7 @@ def _subpixel(pts: np.ndarray, prob: np.ndarray, k: int, half_px: float = 3.0) -
     t = _tangents(pts, k)
     nrm = np.column_stack([-t[:, 1], t[:, 0]])
     offs = np.arange(-2, 3, dtype=np.float64)
-    sx = pts[:, 0:1] + offs * nrm[:, 0:1]
-    sy = pts[:, 1:2] + offs * nrm[:, 1:2]
-    v = _sample(prob, sx.ravel(), sy.ravel()).reshape(len(pts), 5)
+    v = _across(prob, pts, nrm, offs)
     m = 1 + np.argmax(v[:, 1:4], axis=1)                 # peak among -1..1
     r = np.arange(len(pts))
     d, peaked = _vertex(v[r, m - 1], v[r, m], v[r, m + 1])
@@ -607,9 +611,7 @@ def _subpixel(pts: np.ndarray, prob: np.ndarray, k: int, half_px: float = 3.0) -
         o = np.arange(-half_px, half_px + 1e-9, 0.5)
         pf, nf, df = pts[flat], nrm[flat], delta[flat]
         for _ in range(2):
-            q = pf + df[:, None] * nf
-            vs = _sample(prob, (q[:, 0:1] + o * nf[:, 0:1]).ravel(),
-                         (q[:, 1:2] + o * nf[:, 1:2]).ravel()).reshape(len(pf), len(o))
+            vs = _across(prob, pf + df[:, None] * nf, nf, o)
             wgt = np.maximum(vs - vs.min(axis=1, keepdims=True), 0.0)
             sw = wgt.sum(axis=1)
             step = np.where(sw > 1e-9, (wgt * o).sum(axis=1) / np.where(sw > 1e-9, sw, 1.0), 0.0)
@@ -620,9 +622,7 @@ def _subpixel(pts: np.ndarray, prob: np.ndarray, k: int, half_px: float = 3.0) -
         o = np.array([-0.5, 0.0, 0.5])
         pp, npk, dp = pts[peaked], nrm[peaked], delta[peaked]
         for _ in range(2):
-            q = pp + dp[:, None] * npk
-            vs = _sample(prob, (q[:, 0:1] + o * npk[:, 0:1]).ravel(),
-                         (q[:, 1:2] + o * npk[:, 1:2]).ravel()).reshape(len(pp), 3)
+            vs = _across(prob, pp + dp[:, None] * npk, npk, o)
             step, ok = _vertex(vs[:, 0], vs[:, 1], vs[:, 2])
             dp = np.clip(dp + np.where(ok, 0.5 * np.clip(step, -1.0, 1.0), 0.0), -2.0, 2.0)
         delta[peaked] = dp

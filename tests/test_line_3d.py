@@ -650,3 +650,19 @@ def test_profile_sampling_takes_more_points_than_remap_takes_in_one_row():
     assert got.shape == x.shape and np.array_equal(got, ref.astype(np.float64))
     grid = _sample(img, x[:60].reshape(6, 10), y[:60].reshape(6, 10))
     assert grid.shape == (6, 10) and np.array_equal(grid.ravel(), ref[:60])
+
+
+@pytest.mark.parametrize("true_row", [50.3, 50.0, 49.6])
+def test_line_centre_is_the_profile_peak_not_pulled_by_texture_beside_it(true_row):
+    """A bright patch 3.5 px beside the line (background texture) must not
+    move the centre: the peak stays within 0.1 px of the truth, where a
+    centroid over +-3 px is pulled ~0.75 px toward the patch."""
+    h, w = 100, 200
+    rows = np.arange(h, dtype=np.float64)[:, None]
+    ridge = np.exp(-0.5 * (rows - true_row) ** 2) + 0.6 * np.exp(-0.5 * (rows - true_row - 3.5) ** 2)
+    prob = np.ascontiguousarray(np.broadcast_to(ridge, (h, w)), dtype=np.float32)
+    chain = np.column_stack([np.arange(20, 180, dtype=np.float64), np.full(160, float(round(true_row)))])
+    centres, support = line_3d._subpixel(chain, prob, 6)
+    assert support.all()
+    assert np.abs(centres[:, 1] - true_row).max() < 0.1
+    np.testing.assert_allclose(centres[:, 0], chain[:, 0])      # moved only across the line
