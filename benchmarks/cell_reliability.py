@@ -3,8 +3,10 @@ points they hold (issue 4; the figures behind PipelineConfig.ground_cell_min_poi
 
 Runs the frame sets of a rendered flight through the onboard pipeline, reduces
 each frame set's measuring ground rays to plan cells of ground_cell_m as the
-pipeline does (cell_medians), and compares every cell's median point with the
-scene's exact surface height at that point (fixtures.world). Cells are
+pipeline does (reduce_cells, with the pipeline's default trim), and compares
+every cell's point with the scene's exact surface height there
+(fixtures.world). Before session 8 a cell's point had its median height;
+now it has the interquartile mean. Cells are
 counted whatever their size (min_points 1), then binned by point count.
 
     .venv/bin/python benchmarks/cell_reliability.py ~/.cache/clearance-engine/flights/farmland-s14-survey-k6x2-x1-masks-v2 --scene farmland --seed 14
@@ -75,10 +77,11 @@ def main(argv=None) -> int:
 
 
 def _cells(points_world: np.ndarray, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Point count and median-height point of every plan cell (as cell_medians)."""
-    from clearance_engine.onboard.pipeline import cell_medians
+    """Point count and point of every plan cell (as the pipeline's reduce_cells)."""
+    from clearance_engine.onboard.pipeline import PipelineConfig, reduce_cells
 
-    kept, _, _ = cell_medians(points_world, np.zeros(len(points_world), np.int64), cell_m, 1)
+    kept, _, _ = reduce_cells(points_world, np.zeros(len(points_world), np.int64), cell_m, 1,
+                              trim=PipelineConfig().ground_cell_trim)
     ij = np.floor(points_world[:, :2] / cell_m).astype(np.int64)
     keys, n = np.unique(ij, axis=0, return_counts=True)
     count = dict(zip(map(tuple, keys.tolist()), n.tolist()))

@@ -39,6 +39,8 @@ def main(argv=None) -> int:
     ap.add_argument("--ground-scale", type=float, default=None, help="PipelineConfig.ground_scale")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="another numeric PipelineConfig field, e.g. --set ground_cell_m=0.35")
+    ap.add_argument("--judge", action="append", default=[], metavar="FIELD=VALUE",
+                    help="a numeric JudgeParams field, e.g. --judge plane_rms_m=0")
     ap.add_argument("--learned", action="store_true",
                     help="the learned line detector and ground segmenter instead of the registry's defaults")
     ap.add_argument("--cold-heap", action="store_true",
@@ -48,6 +50,7 @@ def main(argv=None) -> int:
     from clearance_engine.corridor import load_corridor
     from clearance_engine.evaluation import evaluate_flight
     from clearance_engine.fixtures.sim import cached_flight
+    from clearance_engine.judge import JudgeParams
     from clearance_engine.onboard.pipeline import PipelineConfig
     from clearance_engine.onboard.run import keep_heap_warm, resolve_rules, run_flight
     from clearance_engine.store import FindingsStore
@@ -63,10 +66,11 @@ def main(argv=None) -> int:
         print(f"# {spec}: {path} ({time.perf_counter() - t0:.0f} s to render or find)", file=sys.stderr)
         flights.append((spec, path))
     options = {} if args.ground_scale is None else {"ground_scale": args.ground_scale}
-    options |= _fields(args.set, PipelineConfig)
+    options |= _fields(args.set, PipelineConfig, "--set")
     if args.learned:
         options |= {"line_detector": "learned", "ground_segmenter": "learned"}
     config = PipelineConfig(**options)
+    judge_params = JudgeParams(**_fields(args.judge, JudgeParams, "--judge"))
 
     head = (f"{'flight':<26} {'meas':>5} {'w/clr':>5} {'on-cond%':>8} {'MAE m':>6} {'p95 m':>6} "
             f"{'bias m':>7} {'MAE@r m':>7} {'p95@r m':>7} {'violating':>9} {'confirmed':>9} {'suspected':>9} {'false trk':>9} {'false safe':>10} {'f.safe@r':>8} "
@@ -76,7 +80,7 @@ def main(argv=None) -> int:
     for name, path in flights:
         with tempfile.TemporaryDirectory() as tmp:
             db = Path(tmp) / "findings.db"
-            summary = run_flight(path, db, config=config)
+            summary = run_flight(path, db, config=config, judge_params=judge_params)
             with FindingsStore(db, create=False) as store:
                 ev = evaluate_flight(path, store, resolve_rules(load_corridor(path / "corridor.yaml")))
         lat = summary.total_latency_s.get("median", float("nan"))
@@ -96,7 +100,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def _fields(pairs: list[str], config_cls) -> dict:
+def _fields(pairs: list[str], config_cls, flag: str = "--set") -> dict:
     """``FIELD=VALUE`` pairs of numeric fields of ``config_cls``; exits with a
     message naming the pair otherwise."""
     import dataclasses
@@ -106,11 +110,11 @@ def _fields(pairs: list[str], config_cls) -> dict:
     for pair in pairs:
         name, _, value = pair.partition("=")
         if name not in numeric:
-            sys.exit(f"--set {pair}: not a numeric PipelineConfig field (fields: {', '.join(sorted(numeric))})")
+            sys.exit(f"{flag} {pair}: not a numeric {config_cls.__name__} field (fields: {', '.join(sorted(numeric))})")
         try:
             out[name] = int(value) if numeric[name] in ("int", int) else float(value)
         except ValueError:
-            sys.exit(f"--set {pair}: '{value}' is not a number")
+            sys.exit(f"{flag} {pair}: '{value}' is not a number")
     return out
 
 

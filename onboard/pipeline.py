@@ -57,10 +57,11 @@ class PipelineConfig:
     one across, 2.6 m off the truth, 49 deg); conductor_step_m: spacing of the judged points along each fitted
     conductor; ground_scale: image scale of the ground matching (cost falls
     with its square; the column is still sampled by hundreds of pixels);
-    ground_cell_m / ground_cell_min_points: matched ground points are reduced
-    to the median point of each plan cell holding enough of them (the judge
-    takes the highest point near a plumb line, and the highest of thousands
-    of noisy stereo points is mostly noise); 6 points: on five rendered
+    ground_cell_m / ground_cell_min_points / ground_cell_trim: matched ground
+    points are reduced to one point per plan cell holding enough of them
+    (reduce_cells: the median point at the interquartile mean height; the
+    judge takes the highest point near a plumb line, and the highest of
+    thousands of noisy stereo points is mostly noise); 6 points: on five rendered
     survey flights (benchmarks/cell_reliability.py) a cell's median lay more
     than 0.5 m off the true surface in 24-54 % of cells of 1-2 points,
     5.9-37 % of 3, 3.2-27 % of 4-5, 1.5-16 % of 6-7 and 0.7-7.7 % of 8-11
@@ -110,6 +111,7 @@ class PipelineConfig:
     ground_scale: float = 0.5
     ground_cell_m: float = 0.25
     ground_cell_min_points: int = 6
+    ground_cell_trim: float = 0.25
     line_mask_margin_px: int = 6
     line_plan_gate_m: float = 3.0
     pair_threads: int = 2
@@ -343,7 +345,8 @@ class Pipeline:
         # height (the judge's cells, the seen-in-part evidence).
         measures = g_measures[ok]
         ends, end_labels = rays[measures], g_cls[ok][measures].astype(np.int64)
-        ground, labels, sparse = cell_medians(ends, end_labels, cfg.ground_cell_m, cfg.ground_cell_min_points)
+        ground, labels, sparse = reduce_cells(ends, end_labels, cfg.ground_cell_m, cfg.ground_cell_min_points,
+                                              trim=cfg.ground_cell_trim)
         t["ground_3d"] += time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -562,17 +565,26 @@ def cross_profile(image: np.ndarray, centreline: np.ndarray, band_px: int = 3,
     return out
 
 
-def cell_medians(points_world: np.ndarray, labels: np.ndarray, cell_m: float, min_points: int
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The median-height point of each plan cell of ``cell_m`` holding at least
-    ``min_points`` points, with its label; (K, 3) float64 and (K,) int64; then
-    (S, 3) the median point of each sparser cell.
+def reduce_cells(points_world: np.ndarray, labels: np.ndarray, cell_m: float, min_points: int,
+                 trim: float = 0.25) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One point per plan cell of ``cell_m`` holding at least ``min_points``
+    points: (K, 3) float64 and its label (K,) int64; then (S, 3) the median
+    point of each sparser cell.
 
-    Per cell the point whose height is the median is kept (an actual
-    measurement, so its class stays its own). A sparse cell's median measures
-    nothing, but it was seen: the caller hands it to the judge as unmeasured
-    (a thin crown top seen by a few rays still hides what lies below it)."""
+    A full cell's point is its median-height point (an actual measurement:
+    its plan position and class stay its own) at the mean height of the
+    points left when the share ``trim`` is cut from either end of the cell's
+    height order (0.25: the interquartile mean; 0.5: the median's own
+    height). The judge takes the highest cell near a plumb line, so every
+    cell's noise reads high there; the interquartile mean of a handful of
+    points scatters less than their median (RESULTS: MAE@r village s18
+    0.164 -> 0.137 m, riverhill s8 0.144 -> 0.122 m). A sparse cell's median
+    measures nothing, but it was seen: the caller hands it to the judge as
+    unmeasured (a thin crown top seen by a few rays still hides what lies
+    below it)."""
     pts = check_shape(points_world, ["N", 3], "points_world")
+    if not 0.0 <= trim <= 0.5:
+        raise ClearanceError(f"ground cell trim (PipelineConfig.ground_cell_trim) must be in [0, 0.5], got {trim}")
     if len(pts) == 0:
         return np.empty((0, 3)), np.empty(0, dtype=np.int64), np.empty((0, 3))
     ij = np.floor(pts[:, :2] / cell_m).astype(np.int64)
@@ -584,7 +596,15 @@ def cell_medians(points_world: np.ndarray, labels: np.ndarray, cell_m: float, mi
     count = np.diff(np.r_[start, len(ks)])
     full = count >= min_points
     mid = order[start + count // 2]
-    return pts[mid[full]], np.asarray(labels)[mid[full]], pts[mid[~full]]
+    out = pts[mid[full]].copy()
+    if trim < 0.5:
+        z_sorted = pts[order, 2]
+        z0 = float(z_sorted.min())                       # sums of small numbers
+        csum = np.r_[0.0, np.cumsum(z_sorted - z0)]
+        cut = np.floor(count * trim).astype(np.int64)
+        lo, hi = (start + cut)[full], (start + count - cut)[full]
+        out[:, 2] = z0 + (csum[hi] - csum[lo]) / (hi - lo)
+    return out, np.asarray(labels)[mid[full]], pts[mid[~full]]
 
 
 @dataclass(frozen=True)

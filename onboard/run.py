@@ -335,7 +335,8 @@ def run_source(source, *, corridor, corridor_path: Path, ruleset, db_path, run_k
                pipeline=None, config: PipelineConfig = PipelineConfig(), confirm_frames: int = 2,
                drop_stale: bool = False, queue_size: int = DEFAULT_QUEUE_SIZE, guided: Guided | None = None,
                status=None, progress=None, stop: threading.Event | None = None, extra_manifest=None,
-               rig_path: Path | None = None, label: str = "") -> RunSummary:
+               rig_path: Path | None = None, label: str = "",
+               judge_params: JudgeParams = JudgeParams()) -> RunSummary:
     """Run ``source`` into the store ``db_path`` (see the module docstring).
 
     pipeline: anything with ``perceive(frame_set) -> Perceived`` (default:
@@ -353,7 +354,7 @@ def run_source(source, *, corridor, corridor_path: Path, ruleset, db_path, run_k
             raise RecordingError("the source has no rig calibration (give one in its config)")
         pipeline = Pipeline(source.rig, corridor, config, registry=build_registry(pm))
     plugins = tuple((p["name"], str(p.get("version") or "")) for p in list_plugins(pm))
-    extra = {"source": label, "judge_params": dataclasses.asdict(JudgeParams()),
+    extra = {"source": label, "judge_params": dataclasses.asdict(judge_params),
              "pipeline": _jsonable(dataclasses.asdict(config)), **(extra_manifest or {})}
     if guided is not None:
         extra["guidance"] = _jsonable(guided.description)
@@ -381,7 +382,8 @@ def run_source(source, *, corridor, corridor_path: Path, ruleset, db_path, run_k
         # Resume: frames an interrupted run committed stay as they are.
         tracker.restore(store.load_tracks(run_id))
         done = {int(f["frame_ts"]) for f in store.frames(run_id)}
-        engine = Engine(corridor, ruleset, store=store, run_id=run_id, hook=pm.hook, tracker=tracker)
+        engine = Engine(corridor, ruleset, store=store, run_id=run_id, hook=pm.hook, tracker=tracker,
+                        judge_params=judge_params)
         pm.hook.clearance_on_run_start(manifest=manifest.to_dict())
         q = FrameQueue(queue_size, drop_oldest=drop_stale)
         reader_error: list[BaseException] = []
@@ -630,7 +632,8 @@ def run_flight(flight_path, db_path, *, corridor_path=None, standard=None, volta
                rule_profile=None, config: PipelineConfig = PipelineConfig(), confirm_frames: int = 2,
                paced: bool = False, speed: float = 1.0, loops: int = 1,
                queue_size: int = DEFAULT_QUEUE_SIZE, progress=None, status=None,
-               stop: threading.Event | None = None, pipeline=None) -> RunSummary:
+               stop: threading.Event | None = None, pipeline=None,
+               judge_params: JudgeParams = JudgeParams()) -> RunSummary:
     """A recorded flight (paced: at its recorded rate; then stale frame sets
     are dropped when processing falls behind). loops: replay it this many
     times, re-stamped (long runs from a short flight)."""
@@ -647,6 +650,7 @@ def run_flight(flight_path, db_path, *, corridor_path=None, standard=None, volta
                          run_key=key, pipeline=pipeline, config=config, confirm_frames=confirm_frames,
                          drop_stale=paced, queue_size=queue_size, status=status, progress=progress,
                          stop=stop, rig_path=flight_path / "rig.yaml", label=str(flight_path),
+                         judge_params=judge_params,
                          extra_manifest={"flight": str(flight_path), "paced": paced, "speed": speed,
                                          "loops": loops})
     summary.flight = str(flight_path)

@@ -148,6 +148,17 @@ def test_unpaced_replay_processes_every_frame_set(tmp_path):
     assert len(set(p.seen)) == 3 * N_FLIGHT and p.seen == sorted(p.seen)
 
 
+def test_the_judge_params_given_are_used_and_recorded(tmp_path):
+    import dataclasses
+
+    from clearance_engine.judge import JudgeParams
+    params = JudgeParams(support_radius_m=0.8, fill_radius_m=2.0, hidden_edge_m=2.5)
+    run_flight(FLIGHT, tmp_path / "f.db", pipeline=SlowPerception(0.0), judge_params=params)
+    with FindingsStore(tmp_path / "f.db", create=False) as st:
+        recorded = st.manifest(st.runs()[0]["id"]).extra["judge_params"]
+    assert recorded == dataclasses.asdict(params) and recorded["support_radius_m"] == 0.8
+
+
 class FlakyPerception(SlowPerception):
     """A backend that raises a non-ClearanceError on every third frame set."""
 

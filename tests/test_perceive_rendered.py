@@ -47,8 +47,8 @@ def test_conductor_points_lie_on_the_true_conductors(perceived):
 
 def test_ramp_points_and_sparse_cells_are_seen_but_measure_no_height(perceived):
     """Every matched ray is either a measuring ray end (the seen-in-part
-    evidence) or an unmeasured ramp point, never both; the judge's cells are
-    medians of cells holding enough measuring rays, and the median of every
+    evidence) or an unmeasured ramp point, never both; the judge's cells come
+    from cells holding enough measuring rays, and the median of every
     sparser cell is handed over as unmeasured."""
     p, _ = perceived
     cfg = PipelineConfig()
@@ -67,6 +67,14 @@ def test_ramp_points_and_sparse_cells_are_seen_but_measure_no_height(perceived):
     def rays_in_cell(pts):
         return np.array([count[tuple(k)] for k in np.floor(pts[:, :2] / cfg.ground_cell_m).astype(np.int64).tolist()])
 
-    assert all(tuple(r) in as_set for r in cells)
+    # a cell's point stands where a measuring ray ended, at a height within its cell's rays
+    plan_set = {tuple(r[:2]) for r in ends}
+    assert all(tuple(r[:2]) in plan_set for r in cells)
+    z_of = {}
+    for k, z in zip(map(tuple, cell_of.tolist()), ends[:, 2]):
+        lo, hi = z_of.get(k, (np.inf, -np.inf))
+        z_of[k] = (min(lo, z), max(hi, z))
+    ranges = np.array([z_of[tuple(k)] for k in np.floor(cells[:, :2] / cfg.ground_cell_m).astype(np.int64).tolist()])
+    assert ((cells[:, 2] >= ranges[:, 0] - 1e-9) & (cells[:, 2] <= ranges[:, 1] + 1e-9)).all()
     assert (rays_in_cell(cells) >= cfg.ground_cell_min_points).all()
     assert (rays_in_cell(sparse) < cfg.ground_cell_min_points).all()

@@ -4,32 +4,59 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clearance_engine.onboard.pipeline import _reconstruct, cell_medians, reconstruct_lines
+from clearance_engine.onboard.pipeline import _reconstruct, reduce_cells, reconstruct_lines
 from clearance_engine.plugins.line_3d import CatenaryFit, LineReconstruction
 
 
-def test_cell_medians_keeps_the_median_point_of_each_full_cell():
+def test_reduce_cells_keeps_the_median_point_at_the_interquartile_mean_height():
     rng = np.random.default_rng(3)
     # One 0.25 m cell with 101 noisy points around z = 10, a second with 2 points.
     a = np.column_stack([rng.uniform(0.01, 0.24, 101), rng.uniform(0.01, 0.24, 101),
                          10.0 + rng.normal(0, 0.5, 101)])
     b = np.array([[1.1, 1.1, 30.0], [1.2, 1.2, 31.0]])
     pts = np.vstack([a, b])
-    labels = np.r_[np.ones(101, int), np.full(2, 2)]
-    out, lab, sparse = cell_medians(pts, labels, 0.25, 3)
-    assert out.shape == (1, 3) and lab.tolist() == [1]
+    labels = np.r_[np.arange(101), np.full(2, 200)]
+    out, lab, sparse = reduce_cells(pts, labels, 0.25, 3)
+    assert out.shape == (1, 3) and lab.shape == (1,)
     # the thin cell measures nothing but is handed back as seen: its median point
     assert sparse.shape == (1, 3) and sparse[0, 2] == 31.0
-    assert out[0, 2] == pytest.approx(np.median(a[:, 2]))
-    # The maximum of the raw points lies far above the surface; the median does not.
+    # plan position and class of the median point, height the mean of ranks 25..75
+    med = np.argsort(a[:, 2])[50]
+    assert out[0, :2].tolist() == a[med, :2].tolist() and lab[0] == med
+    assert out[0, 2] == pytest.approx(np.sort(a[:, 2])[25:76].mean())
+    # The maximum of the raw points lies far above the surface; the cell does not.
     assert a[:, 2].max() > 11.0 and abs(out[0, 2] - 10.0) < 0.2
+    # trim 0.5: the median point itself
+    out, _, _ = reduce_cells(pts, labels, 0.25, 3, trim=0.5)
+    assert out[0].tolist() == a[med].tolist()
 
 
-def test_cell_medians_empty_and_single_point_cells():
-    out, lab, sparse = cell_medians(np.empty((0, 3)), np.empty(0, int), 0.25, 1)
+def test_interquartile_mean_cells_scatter_less_than_their_medians():
+    # 2000 cells of 7 points (the pipeline's typical count), Gaussian height noise
+    rng = np.random.default_rng(11)
+    centres = np.column_stack([np.repeat(np.arange(50), 40), np.tile(np.arange(40), 50)]) * 0.25 + 0.125
+    xy = np.repeat(centres, 7, axis=0) + rng.uniform(-0.1, 0.1, (len(centres) * 7, 2))
+    pts = np.column_stack([xy, 5.0 + rng.normal(0, 0.1, len(xy))])
+    iqm, _, _ = reduce_cells(pts, np.zeros(len(pts), int), 0.25, 6)
+    med, _, _ = reduce_cells(pts, np.zeros(len(pts), int), 0.25, 6, trim=0.5)
+    assert len(iqm) == len(med) == len(centres)
+    assert np.std(iqm[:, 2] - 5.0) < 0.92 * np.std(med[:, 2] - 5.0)
+    # and so the highest of a dozen cells (what the judge takes) reads less high
+    top = lambda z: z[: len(z) // 12 * 12].reshape(-1, 12).max(axis=1).mean()
+    assert top(iqm[:, 2] - 5.0) < 0.92 * top(med[:, 2] - 5.0)
+
+
+def test_reduce_cells_rejects_a_trim_outside_its_range():
+    from clearance_engine.errors import ClearanceError
+    with pytest.raises(ClearanceError, match="ground_cell_trim"):
+        reduce_cells(np.zeros((3, 3)), np.zeros(3, int), 0.25, 1, trim=0.6)
+
+
+def test_reduce_cells_empty_and_single_point_cells():
+    out, lab, sparse = reduce_cells(np.empty((0, 3)), np.empty(0, int), 0.25, 1)
     assert out.shape == (0, 3) and lab.shape == (0,) and sparse.shape == (0, 3)
     pts = np.array([[0.1, 0.1, 1.0], [5.1, 5.1, 2.0]])
-    out, _, sparse = cell_medians(pts, np.zeros(2, int), 0.25, 1)
+    out, _, sparse = reduce_cells(pts, np.zeros(2, int), 0.25, 1)
     assert sorted(out[:, 2].tolist()) == [1.0, 2.0] and len(sparse) == 0
 
 
@@ -50,7 +77,7 @@ def test_sparse_cells_measure_nothing_but_withhold_the_clearance_beside_them():
     xy = np.repeat(centres, per_cell, axis=0) + rng.uniform(-0.1, 0.1, (per_cell.sum(), 2))
     z = np.where(np.repeat(crown, per_cell), 17.0, 10.0) + rng.normal(0, 0.05, per_cell.sum())
     rays = np.column_stack([xy, z])
-    cells, labels, sparse = cell_medians(rays, np.full(len(rays), TREE), 0.25, 6)
+    cells, labels, sparse = reduce_cells(rays, np.full(len(rays), TREE), 0.25, 6)
     assert len(cells) == (~crown).sum() and len(sparse) == crown.sum()
     assert cells[:, 2].max() < 11.0 and sparse[:, 2].min() > 16.0
 
