@@ -40,7 +40,7 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="another numeric PipelineConfig field, e.g. --set ground_cell_m=0.35")
     ap.add_argument("--judge", action="append", default=[], metavar="FIELD=VALUE",
-                    help="a numeric JudgeParams field, e.g. --judge plane_rms_m=0")
+                    help="a numeric JudgeParams field, e.g. --judge hidden_edge_m=2")
     ap.add_argument("--learned", action="store_true",
                     help="the learned line detector and ground segmenter instead of the registry's defaults")
     ap.add_argument("--cold-heap", action="store_true",

@@ -172,6 +172,8 @@ class Pipeline:
     """Resolves the backends once; ``perceive(frame_set)`` per frame set."""
 
     def __init__(self, rig, corridor, config: PipelineConfig = PipelineConfig(), registry=None):
+        if not 0.0 <= config.ground_cell_trim <= 0.5:
+            raise ClearanceError(f"PipelineConfig.ground_cell_trim must be in [0, 0.5], got {config.ground_cell_trim}")
         self.config = config
         self.corridor = corridor
         self.rect: tuple[Rectifier, ...] = rectifiers(rig)

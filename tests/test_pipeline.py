@@ -305,3 +305,10 @@ def test_backends_that_take_rows_or_flags():
     assert not _takes(LearnedLineDetector.detect, "rows")
     assert _takes(SgbmGroundReconstructor().reconstruct, "flags")
     assert not _takes(SiftGroundReconstructor.reconstruct, "flags")
+
+
+def test_pipeline_rejects_a_ground_cell_trim_outside_its_range_before_it_starts():
+    from clearance_engine.errors import ClearanceError
+    from clearance_engine.onboard.pipeline import Pipeline, PipelineConfig
+    with pytest.raises(ClearanceError, match="PipelineConfig.ground_cell_trim"):
+        Pipeline(None, None, PipelineConfig(ground_cell_trim=0.7))
