@@ -509,6 +509,21 @@ def design_angle(corridor, points_world: np.ndarray, plan_by_conductor_m: np.nda
     return angle_deg, length_m
 
 
+# The cross-profile's difference of Gaussians (px). Background texture beside
+# a wire pulls its peak, differently in the left and the right image (the
+# ground behind moves ~1 px between them), so less blur means less disparity
+# bias: 1 / 4 px -> 0.7 / 3 px took the per-line height error from 0.053 to
+# 0.044 m mean over 19 rendered survey flights. 0.5 / 3 px (0.037 m) split
+# the published flights' near bundles into two ridges: 80 % of farmland
+# published s1's measurements on a conductor (RESULTS, session 8).
+_DOG_CENTRE_PX = 0.7
+_DOG_SURROUND_PX = 3.0
+# Crop margin: at least cv2's float kernel radius (4 x the surround sigma) and a
+# multiple of 16, so a crop's rows start where the whole image's SIMD lanes do
+# and the tiled profile is bit-identical to the whole image's (12 px is not).
+_DOG_MARGIN_PX = 16 * math.ceil(4 * _DOG_SURROUND_PX / 16)
+
+
 def cross_profile(image: np.ndarray, centreline: np.ndarray, band_px: int = 3,
                   tile_px: int = 64) -> np.ndarray:
     """(H, W) float32 in [0, 1]: the conductors' own cross-profile in the image,
@@ -516,7 +531,7 @@ def cross_profile(image: np.ndarray, centreline: np.ndarray, band_px: int = 3,
 
     A detector's probability map is a drawn band whose centre is the
     detector's fitted curve; the image itself holds where the line is. A
-    difference of Gaussians (sigma 1 px minus 4 px) peaks on a line a few
+    difference of Gaussians (sigma 0.7 px minus 3 px) peaks on a line a few
     pixels wide; its sign is taken from the centreline pixels (dark against
     sky, dark or bright against ground). Measured on rendered survey and
     published frames, it brings the fitted conductors from 0.7-1.5 m to
@@ -538,7 +553,7 @@ def cross_profile(image: np.ndarray, centreline: np.ndarray, band_px: int = 3,
     for d in (-band_px, band_px):           # a band pixel's tile is between these
         for e in (-band_px, band_px):
             act[np.clip(ys + d, 0, h - 1) // t, np.clip(xs + e, 0, w - 1) // t] = True
-    margin = 16                             # radius of cv2's sigma-4 float kernel (33 taps)
+    margin = _DOG_MARGIN_PX
     dog = np.zeros((h, w), np.float32)
     runs = []
     for ty in np.flatnonzero(act.any(axis=1)):
@@ -551,7 +566,7 @@ def cross_profile(image: np.ndarray, centreline: np.ndarray, band_px: int = 3,
             crop = image[cy0:cy1, cx0:cx1]
             gray = crop if crop.ndim == 2 else cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY)
             g = gray.astype(np.float32)
-            d_ = cv2.GaussianBlur(g, (0, 0), 4.0) - cv2.GaussianBlur(g, (0, 0), 1.0)
+            d_ = cv2.GaussianBlur(g, (0, 0), _DOG_SURROUND_PX) - cv2.GaussianBlur(g, (0, 0), _DOG_CENTRE_PX)
             dog[y0:y1, x0:x1] = d_[y0 - cy0:y1 - cy0, x0 - cx0:x1 - cx0]
             runs.append((slice(y0, y1), slice(x0, x1)))
     sign = 1.0 if np.median(dog[ys, xs]) >= 0 else -1.0

@@ -584,8 +584,10 @@ def test_curves_do_not_depend_on_where_the_mask_sits():
 def _cross_profile_whole_image(image, centreline, band_px=3):
     """The profile computed on the whole frame (the definition)."""
     c = np.asarray(centreline, bool)
+    from clearance_engine.onboard import pipeline
     g = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
-    dog = cv2.GaussianBlur(g, (0, 0), 4.0) - cv2.GaussianBlur(g, (0, 0), 1.0)
+    dog = (cv2.GaussianBlur(g, (0, 0), pipeline._DOG_SURROUND_PX)
+           - cv2.GaussianBlur(g, (0, 0), pipeline._DOG_CENTRE_PX))
     sign = 1.0 if np.median(dog[c]) >= 0 else -1.0
     k = 2 * band_px + 1
     near = cv2.dilate(c.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
