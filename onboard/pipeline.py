@@ -69,7 +69,11 @@ class PipelineConfig:
     to end, 8 and 10 by up to 0.019 / 0.028 m more, but each cost more of
     the violating measurements (farmland s1: 45 / 34 / 29 / 24; RESULTS); a
     sparser cell's median is seen but measures nothing, so it goes to the
-    judge as unmeasured; line_mask_margin_px: detected
+    judge as unmeasured (the 6 was measured with the median height, before
+    session 8); ground_cell_trim: the share of a cell's points cut from
+    either end of its height order before averaging, 0.25 (the
+    interquartile mean: MAE@r village s18 0.164 -> 0.137 m, riverhill s8
+    0.144 -> 0.122 m; RESULTS, session 8); line_mask_margin_px: detected
     conductor pixels of the ground pair, widened by this, are not matched as
     ground (the conductor itself would become the surface below it);
     ground_options: constructor options of the ground reconstructor, by
