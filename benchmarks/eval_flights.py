@@ -66,11 +66,11 @@ def main(argv=None) -> int:
         print(f"# {spec}: {path} ({time.perf_counter() - t0:.0f} s to render or find)", file=sys.stderr)
         flights.append((spec, path))
     options = {} if args.ground_scale is None else {"ground_scale": args.ground_scale}
-    options |= _fields(args.set, PipelineConfig, "--set")
+    options |= numeric_fields(args.set, PipelineConfig, "--set")
     if args.learned:
         options |= {"line_detector": "learned", "ground_segmenter": "learned"}
     config = PipelineConfig(**options)
-    judge_params = JudgeParams(**_fields(args.judge, JudgeParams, "--judge"))
+    judge_params = JudgeParams(**numeric_fields(args.judge, JudgeParams, "--judge"))
 
     head = (f"{'flight':<26} {'meas':>5} {'w/clr':>5} {'on-cond%':>8} {'MAE m':>6} {'p95 m':>6} "
             f"{'bias m':>7} {'MAE@r m':>7} {'p95@r m':>7} {'violating':>9} {'confirmed':>9} {'suspected':>9} {'false trk':>9} {'false safe':>10} {'f.safe@r':>8} "
@@ -100,7 +100,7 @@ def main(argv=None) -> int:
     return 0
 
 
-def _fields(pairs: list[str], config_cls, flag: str = "--set") -> dict:
+def numeric_fields(pairs: list[str], config_cls, flag: str = "--set") -> dict:
     """``FIELD=VALUE`` pairs of numeric fields of ``config_cls``; exits with a
     message naming the pair otherwise."""
     import dataclasses

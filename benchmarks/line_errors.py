@@ -13,6 +13,7 @@ A line within 5 px of its conductor's neighbour instead of its own (named
 after the other sub-conductor of a bundle) is counted apart as "renamed".
 
     .venv/bin/python benchmarks/line_errors.py ~/.cache/clearance-engine/flights/farmland-s13-survey-k6x2-x1-masks-v2
+    .venv/bin/python benchmarks/line_errors.py FLIGHT --set profile_centre_px=1 --set profile_surround_px=4
 """
 from __future__ import annotations
 
@@ -28,7 +29,10 @@ def main(argv=None) -> int:
     ap.add_argument("flight", type=Path)
     ap.add_argument("--frames", type=int, default=None, help="only the first N frame sets")
     ap.add_argument("--verbose", action="store_true", help="one row per line and frame set")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="a numeric PipelineConfig field, e.g. --set profile_centre_px=1")
     args = ap.parse_args(argv)
+    from eval_flights import numeric_fields
 
     import clearance_engine.onboard.pipeline as pipeline_mod
     from clearance_engine.corridor import load_corridor
@@ -41,8 +45,8 @@ def main(argv=None) -> int:
     gt, true_pts, _, _ = true_conductors(args.flight, corridor.to_world)
     true_id = np.array([r[0] for r in gt])
     source = RecordedFlightSource(open_flight(args.flight))
-    pipe = pipeline_mod.Pipeline(source.rig, corridor, pipeline_mod.PipelineConfig(),
-                                 registry=build_registry())
+    config = pipeline_mod.PipelineConfig(**numeric_fields(args.set, pipeline_mod.PipelineConfig))
+    pipe = pipeline_mod.Pipeline(source.rig, corridor, config, registry=build_registry())
     seen = []                          # (calibration, reconstruct_lines output) per pair, in order
     original = pipeline_mod.reconstruct_lines
 

@@ -37,6 +37,18 @@ STAGES = ("rectify", "line_detection", "line_3d", "segmentation", "ground_3d", "
           "judge")
 
 
+# cross_profile's default sigmas (px; PipelineConfig.profile_centre_px /
+# profile_surround_px). Background texture beside a wire pulls its peak,
+# differently in the left and the right image (the ground behind moves ~1 px
+# between them), so less blur means less disparity bias: 1 / 4 px -> 0.7 / 3
+# px took the per-line height error from 0.053 to 0.044 m mean over 19
+# rendered survey flights. 0.5 / 3 px (0.037 m) split the published
+# flights' near bundles into two ridges: 80 % of farmland published s1's
+# measurements on a conductor (RESULTS, session 8).
+PROFILE_CENTRE_PX = 0.7
+PROFILE_SURROUND_PX = 3.0
+
+
 @dataclass(frozen=True)
 class PipelineConfig:
     """line_pairs: pair indices (0 upper, 1 lower) searched for conductors;
@@ -73,7 +85,9 @@ class PipelineConfig:
     session 8); ground_cell_trim: the share of a cell's points cut from
     either end of its height order before averaging, 0.25 (the
     interquartile mean: MAE@r village s18 0.164 -> 0.137 m, riverhill s8
-    0.144 -> 0.122 m; RESULTS, session 8); line_mask_margin_px: detected
+    0.144 -> 0.122 m; RESULTS, session 8); profile_centre_px /
+    profile_surround_px: the sigmas of cross_profile's difference of
+    Gaussians; line_mask_margin_px: detected
     conductor pixels of the ground pair, widened by this, are not matched as
     ground (the conductor itself would become the surface below it);
     ground_options: constructor options of the ground reconstructor, by
@@ -116,6 +130,8 @@ class PipelineConfig:
     ground_cell_m: float = 0.25
     ground_cell_min_points: int = 6
     ground_cell_trim: float = 0.25
+    profile_centre_px: float = PROFILE_CENTRE_PX
+    profile_surround_px: float = PROFILE_SURROUND_PX
     line_mask_margin_px: int = 6
     line_plan_gate_m: float = 3.0
     pair_threads: int = 2
@@ -176,8 +192,7 @@ class Pipeline:
     """Resolves the backends once; ``perceive(frame_set)`` per frame set."""
 
     def __init__(self, rig, corridor, config: PipelineConfig = PipelineConfig(), registry=None):
-        if not 0.0 <= config.ground_cell_trim <= 0.5:
-            raise ClearanceError(f"PipelineConfig.ground_cell_trim must be in [0, 0.5], got {config.ground_cell_trim}")
+        _check_trim(config.ground_cell_trim)          # before the run, not on every frame set
         self.config = config
         self.corridor = corridor
         self.rect: tuple[Rectifier, ...] = rectifiers(rig)
@@ -304,7 +319,8 @@ class Pipeline:
             (prob_l, cl_l), (prob_r, cl_r) = detected[k]
             line_prob[k] = prob_l
             t0 = time.perf_counter()
-            prof_l, prof_r = self._both(cross_profile, (lr, cl_l), (rr, cl_r))
+            sig = (cfg.profile_centre_px, cfg.profile_surround_px)
+            prof_l, prof_r = self._both(cross_profile, (lr, cl_l, *sig), (rr, cl_r, *sig))
             pts, line_id, keep, coarse = reconstruct_lines(
                 self.line3d, self.rect[k], self._up_rect(k, self._pose(fs, k)), (cl_l, cl_r),
                 (prof_l, prof_r), (prob_l, prob_r), cfg.conductor_step_m, cfg.min_line_points,
@@ -513,38 +529,26 @@ def design_angle(corridor, points_world: np.ndarray, plan_by_conductor_m: np.nda
     return angle_deg, length_m
 
 
-# The cross-profile's difference of Gaussians (px). Background texture beside
-# a wire pulls its peak, differently in the left and the right image (the
-# ground behind moves ~1 px between them), so less blur means less disparity
-# bias: 1 / 4 px -> 0.7 / 3 px took the per-line height error from 0.053 to
-# 0.044 m mean over 19 rendered survey flights. 0.5 / 3 px (0.037 m) split
-# the published flights' near bundles into two ridges: 80 % of farmland
-# published s1's measurements on a conductor (RESULTS, session 8).
-_DOG_CENTRE_PX = 0.7
-_DOG_SURROUND_PX = 3.0
-# Crop margin: at least cv2's float kernel radius (4 x the surround sigma) and a
-# multiple of 16, so a crop's rows start where the whole image's SIMD lanes do
-# and the tiled profile is bit-identical to the whole image's (12 px is not).
-_DOG_MARGIN_PX = 16 * math.ceil(4 * _DOG_SURROUND_PX / 16)
-
-
-def cross_profile(image: np.ndarray, centreline: np.ndarray, band_px: int = 3,
-                  tile_px: int = 64) -> np.ndarray:
+def cross_profile(image: np.ndarray, centreline: np.ndarray, centre_px: float = PROFILE_CENTRE_PX,
+                  surround_px: float = PROFILE_SURROUND_PX, band_px: int = 3, tile_px: int = 64
+                  ) -> np.ndarray:
     """(H, W) float32 in [0, 1]: the conductors' own cross-profile in the image,
     within ``band_px`` of the detected centrelines, for the sub-pixel centre.
 
     A detector's probability map is a drawn band whose centre is the
     detector's fitted curve; the image itself holds where the line is. A
-    difference of Gaussians (sigma 0.7 px minus 3 px) peaks on a line a few
-    pixels wide; its sign is taken from the centreline pixels (dark against
+    difference of Gaussians (sigma ``centre_px`` minus ``surround_px``)
+    peaks on a line a few pixels wide; its sign is taken from the centreline pixels (dark against
     sky, dark or bright against ground). Measured on rendered survey and
     published frames, it brings the fitted conductors from 0.7-1.5 m to
     0.11-0.21 m (median) of the truth.
 
     Only the ``tile_px`` tiles the band touches are filtered (runs of
-    adjacent tiles as one crop, with a margin of the wider blur's kernel
-    radius, so the values are those of filtering the whole image: a few
-    lines cover a fraction of the frame)."""
+    adjacent tiles as one crop, with a margin of at least the wider blur's
+    kernel radius, so the values are those of filtering the whole image: a
+    few lines cover a fraction of the frame). The margin is a multiple of
+    16 px, so a crop's rows start where the whole image's SIMD lanes do and
+    the values are bit-identical (a 12 px margin differs by ~1e-7)."""
     c = np.ascontiguousarray(np.asarray(centreline, dtype=bool))
     h, w = c.shape
     pts = cv2.findNonZero(c.view(np.uint8))
@@ -557,7 +561,7 @@ def cross_profile(image: np.ndarray, centreline: np.ndarray, band_px: int = 3,
     for d in (-band_px, band_px):           # a band pixel's tile is between these
         for e in (-band_px, band_px):
             act[np.clip(ys + d, 0, h - 1) // t, np.clip(xs + e, 0, w - 1) // t] = True
-    margin = _DOG_MARGIN_PX
+    margin = 16 * math.ceil(4 * surround_px / 16)     # cv2's float kernel: radius 4 sigma
     dog = np.zeros((h, w), np.float32)
     runs = []
     for ty in np.flatnonzero(act.any(axis=1)):
@@ -570,7 +574,7 @@ def cross_profile(image: np.ndarray, centreline: np.ndarray, band_px: int = 3,
             crop = image[cy0:cy1, cx0:cx1]
             gray = crop if crop.ndim == 2 else cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY)
             g = gray.astype(np.float32)
-            d_ = cv2.GaussianBlur(g, (0, 0), _DOG_SURROUND_PX) - cv2.GaussianBlur(g, (0, 0), _DOG_CENTRE_PX)
+            d_ = cv2.GaussianBlur(g, (0, 0), surround_px) - cv2.GaussianBlur(g, (0, 0), centre_px)
             dog[y0:y1, x0:x1] = d_[y0 - cy0:y1 - cy0, x0 - cx0:x1 - cx0]
             runs.append((slice(y0, y1), slice(x0, x1)))
     sign = 1.0 if np.median(dog[ys, xs]) >= 0 else -1.0
@@ -584,6 +588,11 @@ def cross_profile(image: np.ndarray, centreline: np.ndarray, band_px: int = 3,
         for sl in runs:
             out[sl] /= peak
     return out
+
+
+def _check_trim(trim: float) -> None:
+    if not 0.0 <= trim <= 0.5:
+        raise ClearanceError(f"PipelineConfig.ground_cell_trim must be in [0, 0.5], got {trim}")
 
 
 def reduce_cells(points_world: np.ndarray, labels: np.ndarray, cell_m: float, min_points: int,
@@ -604,8 +613,7 @@ def reduce_cells(points_world: np.ndarray, labels: np.ndarray, cell_m: float, mi
     unmeasured (a thin crown top seen by a few rays still hides what lies
     below it)."""
     pts = check_shape(points_world, ["N", 3], "points_world")
-    if not 0.0 <= trim <= 0.5:
-        raise ClearanceError(f"ground cell trim (PipelineConfig.ground_cell_trim) must be in [0, 0.5], got {trim}")
+    _check_trim(trim)
     if len(pts) == 0:
         return np.empty((0, 3)), np.empty(0, dtype=np.int64), np.empty((0, 3))
     ij = np.floor(pts[:, :2] / cell_m).astype(np.int64)

@@ -581,13 +581,11 @@ def test_curves_do_not_depend_on_where_the_mask_sits():
         np.testing.assert_allclose(a.sub + [dx, dy], b.sub, atol=1e-4)
 
 
-def _cross_profile_whole_image(image, centreline, band_px=3):
+def _cross_profile_whole_image(image, centreline, centre_px, surround_px, band_px=3):
     """The profile computed on the whole frame (the definition)."""
     c = np.asarray(centreline, bool)
-    from clearance_engine.onboard import pipeline
     g = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
-    dog = (cv2.GaussianBlur(g, (0, 0), pipeline._DOG_SURROUND_PX)
-           - cv2.GaussianBlur(g, (0, 0), pipeline._DOG_CENTRE_PX))
+    dog = cv2.GaussianBlur(g, (0, 0), surround_px) - cv2.GaussianBlur(g, (0, 0), centre_px)
     sign = 1.0 if np.median(dog[c]) >= 0 else -1.0
     k = 2 * band_px + 1
     near = cv2.dilate(c.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
@@ -596,8 +594,9 @@ def _cross_profile_whole_image(image, centreline, band_px=3):
 
 
 @pytest.mark.parametrize("tile_px", [16, 64, 5000])
-def test_cross_profile_on_tiles_equals_the_whole_image(tile_px):
-    from clearance_engine.onboard.pipeline import cross_profile
+@pytest.mark.parametrize("sigmas", [None, (1.0, 4.0), (0.5, 5.0)])   # None: the defaults
+def test_cross_profile_on_tiles_equals_the_whole_image(tile_px, sigmas):
+    from clearance_engine.onboard.pipeline import PROFILE_CENTRE_PX, PROFILE_SURROUND_PX, cross_profile
     rng = np.random.default_rng(5)
     img = rng.integers(90, 200, (H, W, 3), dtype=np.uint8)
     img = cv2.GaussianBlur(img, (0, 0), 2.0)
@@ -605,8 +604,12 @@ def test_cross_profile_on_tiles_equals_the_whole_image(tile_px):
     for y0, y1 in ((100, 180), (500, 430), (900, 955)):       # one touches the bottom edge
         cv2.line(img, (0, y0), (W - 1, y1), (40, 40, 40), 3)
         cv2.line(cl, (0, y0), (W - 1, y1), 1, 1)
-    got = cross_profile(img, cl > 0, tile_px=tile_px)
-    want = _cross_profile_whole_image(img, cl > 0)
+    if sigmas is None:
+        got = cross_profile(img, cl > 0, tile_px=tile_px)
+        sigmas = (PROFILE_CENTRE_PX, PROFILE_SURROUND_PX)
+    else:
+        got = cross_profile(img, cl > 0, *sigmas, tile_px=tile_px)
+    want = _cross_profile_whole_image(img, cl > 0, *sigmas)
     np.testing.assert_array_equal(got, want)
     assert got.max() == 1.0 and (got > 0).mean() < 0.05
     assert not cross_profile(img, np.zeros((H, W), bool)).any()

@@ -148,15 +148,51 @@ def test_unpaced_replay_processes_every_frame_set(tmp_path):
     assert len(set(p.seen)) == 3 * N_FLIGHT and p.seen == sorted(p.seen)
 
 
+class RingPerception(SlowPerception):
+    """One conductor point on a design conductor beside the UAV, 8 m above a
+    ring of 12 ground points 0.65 m from it in plan, 0.1 m apart in height:
+    outside the default 0.5 m support (only the fill reaches them, their
+    mean), inside a 0.8 m one (their highest)."""
+
+    def __init__(self, corridor):
+        super().__init__(0.0)
+        self.corridor = corridor
+
+    def perceive(self, fs):
+        self.seen.append(int(fs.frame_ts_ns))
+        c, p = self.corridor, fs.upper_pose
+        uav = c.to_world(p.lon_deg, p.lat_deg, p.alt_m)[0]
+        where = c.locate(uav[None])
+        cond = next(m for m in c.conductors if m.span_id == where.span_id[0])
+        pt = cond.points_world(np.clip(where.chainage_m, 0.0, cond.span_length_m))
+        a = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+        ring = np.column_stack([pt[0, 0] + 0.65 * np.cos(a), pt[0, 1] + 0.65 * np.sin(a),
+                                pt[0, 2] - 8.0 + 0.1 * np.arange(12)])
+        return Perceived(int(fs.frame_ts_ns), pt, np.array([cond.id], dtype=object), ring,
+                         np.zeros(12, np.int64), np.zeros(1), np.zeros(1, bool), uav,
+                         {st: 0.001 for st in STAGES}, 1)
+
+
 def test_the_judge_params_given_are_used_and_recorded(tmp_path):
     import dataclasses
 
+    from clearance_engine.corridor import load_corridor
     from clearance_engine.judge import JudgeParams
+    corridor = load_corridor(FLIGHT / "corridor.yaml")
     params = JudgeParams(support_radius_m=0.8, fill_radius_m=2.0, hidden_edge_m=2.5)
-    run_flight(FLIGHT, tmp_path / "f.db", pipeline=SlowPerception(0.0), judge_params=params)
-    with FindingsStore(tmp_path / "f.db", create=False) as st:
-        recorded = st.manifest(st.runs()[0]["id"]).extra["judge_params"]
-    assert recorded == dataclasses.asdict(params) and recorded["support_radius_m"] == 0.8
+    clearances = {}
+    for name, given in (("default", JudgeParams()), ("given", params)):
+        db = tmp_path / f"{name}.db"
+        run_flight(FLIGHT, db, pipeline=RingPerception(corridor), judge_params=given)
+        with FindingsStore(db, create=False) as st:
+            recorded = st.manifest(st.runs()[0]["id"]).extra["judge_params"]
+            clearances[name] = [m["clearance_m"] for m in st.measurements(None)]
+        assert recorded == dataclasses.asdict(given)
+    assert len(clearances["given"]) == N_FLIGHT
+    # direct support within 0.8 m: the ring's highest, 8 - 1.1 m below the conductor
+    assert clearances["given"] == pytest.approx([6.9] * N_FLIGHT, abs=1e-6)
+    # the default 0.5 m reaches the ring only through the fill: its mean, 8 - 0.55 m
+    assert clearances["default"] == pytest.approx([7.45] * N_FLIGHT, abs=1e-6)
 
 
 class FlakyPerception(SlowPerception):
