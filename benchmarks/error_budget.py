@@ -5,7 +5,8 @@ findings store) and splits each measurement's error against the truth
 directly below into parts, using the scene's exact surface (fixtures.world):
 
     conductor height   measured minus true conductor height
-    conductor plan     plan distance from the measured to the true point
+    conductor plan     plan distance from the measured to the true point (the
+                       measurement's foot on the true conductor, evaluation.truth_foot)
     definition         the judge's measurand (highest true surface within the
                        support radius of the true point) minus the surface
                        directly below it, as a clearance difference
@@ -38,7 +39,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from clearance_engine.corridor import load_corridor
-    from clearance_engine.evaluation import _nearest, true_conductors
+    from clearance_engine.evaluation import true_conductors, truth_foot
     from clearance_engine.fixtures.world import build_world
     from clearance_engine.judge import JudgeParams
     from clearance_engine.onboard.run import run_flight
@@ -56,30 +57,30 @@ def main(argv=None) -> int:
         lonlat = corridor.to_wgs84(points_world)
         return world.geodetic_to_world(lonlat[:, 1], lonlat[:, 0], lonlat[:, 2])
 
-    _, true_pts, true_clear, _ = true_conductors(args.flight, corridor.to_world)
+    gt, true_pts, true_clear, _ = true_conductors(args.flight, corridor.to_world)
     with FindingsStore(db, create=False) as store:
         meas = store.measurements(None)
     pts = np.array([[m["x"], m["y"], m["z"]] for m in meas], dtype=np.float64)
     clear = np.array([m["clearance_m"] for m in meas], dtype=np.float64)
     ground_alt = np.array([m["ground_alt_m"] for m in meas], dtype=np.float64)
-    nearest, dist = _nearest(pts, true_pts)
-    ok = np.isfinite(clear) & (dist <= 0.5)
+    foot = truth_foot(pts, true_pts, gt)          # the true conductor point of each measurement
+    ok = np.isfinite(clear) & (foot.dist_m <= 0.5)
     if not ok.any():
         print("no measurement with a clearance on a true conductor")
         return 1
     meas_s = to_scene(pts[ok])
-    true_s = to_scene(true_pts[nearest[ok]])
+    true_s = to_scene(np.column_stack([foot.interpolate(true_pts[:, i]) for i in range(3)])[ok])
     ground_s = to_scene(np.column_stack([pts[ok, :2], ground_alt[ok]]))[:, 2]
     top_true, _ = world.support_top(true_s, radius)
     top_meas, _ = world.support_top(meas_s, radius)
 
-    err = clear[ok] - true_clear[nearest[ok]]
+    err = clear[ok] - foot.interpolate(true_clear)[ok]
     parts = [
         ("total, against directly below", err),
         ("total, against the measurand", (meas_s[:, 2] - ground_s) - (true_s[:, 2] - top_true)),
         ("conductor height", meas_s[:, 2] - true_s[:, 2]),
         ("conductor plan", np.hypot(*(meas_s[:, :2] - true_s[:, :2]).T)),
-        ("definition (clearance)", (true_s[:, 2] - top_true) - true_clear[nearest[ok]]),
+        ("definition (clearance)", (true_s[:, 2] - top_true) - foot.interpolate(true_clear)[ok]),
         ("plan shift (ground)", top_meas - top_true),
         ("ground (measured - measurand)", ground_s - top_meas),
     ]

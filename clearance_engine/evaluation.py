@@ -7,7 +7,10 @@ per-measurement clearance error over measurements with a clearance (MAE,
 flight has ``groundtruth/support.csv`` (the simulator writes it), against
 the judge's own measurand: the highest true surface within the run's
 support radius of the true conductor point (judge.JudgeParams; at a crown
-rim the two differ by metres, see docs/RESULTS.md); the share of measurements lying on a true conductor,
+rim the two differ by metres, see docs/RESULTS.md). A measurement's true
+point is its foot on the sampled true conductor (``truth_foot``), the truth
+there interpolated between the two rows around it. Also: the share of
+measurements lying on a true conductor,
 violating obstacles found as violation tracks (within 2 m in plan), false
 violation tracks (neither near a violating obstacle's minimum nor within
 2 m of a true conductor point whose true clearance breaks its class's rule:
@@ -95,8 +98,8 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
         pts = np.array([[m["x"], m["y"], m["z"]] for m in meas], dtype=np.float64)
         clear = np.array([m["clearance_m"] for m in meas], dtype=np.float64)
         status = np.array([m["status"] for m in meas], dtype=object)
-        nearest, dist = _nearest(pts, true_pts)
-        on = dist <= on_conductor_m
+        foot = truth_foot(pts, true_pts, gt)
+        on = foot.dist_m <= on_conductor_m
         ev.on_true_conductor_pct = 100.0 * float(on.mean())
         ok = np.isfinite(clear) & on
         ev.with_clearance = int(np.isfinite(clear).sum())
@@ -105,25 +108,26 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
         if support is not None:
             ev.support_radius_m = radius
         if ok.any():
-            err = clear[ok] - true_clear[nearest[ok]]
+            err = clear[ok] - foot.interpolate(true_clear)[ok]
             ev.clearance_mae_m = float(np.abs(err).mean())
             ev.clearance_p95_m = float(np.percentile(np.abs(err), 95))
             ev.clearance_bias_m = float(err.mean())
             if support is not None:
-                err_s = clear[ok] - support[nearest[ok]]
+                err_s = clear[ok] - foot.interpolate(support)[ok]
                 err_s = err_s[np.isfinite(err_s)]
                 if err_s.size:
                     ev.support_mae_m = float(np.abs(err_s).mean())
                     ev.support_p95_m = float(np.percentile(np.abs(err_s), 95))
                     ev.support_bias_m = float(err_s.mean())
         if ruleset is not None:
-            ev.false_safe = int(np.count_nonzero(on & breaking[nearest] & (status == SAFE)))
+            # strict: a safe between a breaking row and another is false
+            ev.false_safe = int(np.count_nonzero(on & foot.either(breaking) & (status == SAFE)))
             if support is not None:
                 by_class = {c: _threshold(ruleset, c) for c in set(support_class)}
                 thr_s = np.array([by_class[c] for c in support_class], dtype=np.float64)
                 with np.errstate(invalid="ignore"):
                     breaking_s = np.isfinite(thr_s) & (support < thr_s)
-                ev.false_safe_support = int(np.count_nonzero(on & breaking_s[nearest] & (status == SAFE)))
+                ev.false_safe_support = int(np.count_nonzero(on & foot.either(breaking_s) & (status == SAFE)))
 
     # Obstacles: those below their rule are the violations to find. A track
     # finds one when the obstacle's minimum-clearance point lies within
@@ -242,6 +246,62 @@ def _nearest(points: np.ndarray, ref: np.ndarray, chunk: int = 2048) -> tuple[np
         idx[i:i + chunk] = d.argmin(axis=1)
         dist[i:i + chunk] = d[np.arange(len(d)), idx[i:i + chunk]]
     return idx, dist
+
+
+@dataclass(frozen=True)
+class TruthFoot:
+    """Where measurements fall on the sampled true conductors: the point of
+    the polyline through consecutive conductors.csv rows (same conductor and
+    span, 0.25 m apart) nearest each measurement, as rows ``lo`` / ``hi``
+    and the weight ``w_hi`` of ``hi`` (0: on row lo; lo == hi for a lone
+    row), and the 3-D distance to it."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    w_hi: np.ndarray
+    dist_m: np.ndarray
+
+    def interpolate(self, values: np.ndarray) -> np.ndarray:
+        """Row values (e.g. the true clearance) linearly along the polyline."""
+        v = np.asarray(values, dtype=np.float64)
+        return (1.0 - self.w_hi) * v[self.lo] + self.w_hi * v[self.hi]
+
+    def nearer(self, values: np.ndarray) -> np.ndarray:
+        """Row values of the nearer row (class names)."""
+        return np.asarray(values)[np.where(self.w_hi > 0.5, self.hi, self.lo)]
+
+    def either(self, flags: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+        """True where a row the foot lies on or between has the flag."""
+        f = np.asarray(flags, dtype=bool)
+        return (f[self.lo] & (self.w_hi < 1.0 - eps)) | (f[self.hi] & (self.w_hi > eps))
+
+
+def truth_foot(points: np.ndarray, true_pts: np.ndarray, gt_rows: list[list[str]]) -> TruthFoot:
+    """Project (N, 3) points onto the true conductors sampled by ``gt_rows``
+    (conductors.csv rows, ``true_pts`` their world points). The truth between
+    two rows is what the 0.25 m samples allow: scoring against the nearest
+    row instead put a measurement up to 0.125 m along the line from its
+    truth, metres off at a crown's edge (docs/RESULTS.md)."""
+    points = np.asarray(points, dtype=np.float64)
+    k, _ = _nearest(points, true_pts)
+    key = np.array([f"{r[0]}|{r[1]}" for r in gt_rows], dtype=object)
+    n = len(true_pts)
+    best_d = np.full(len(points), np.inf)
+    lo, hi, w = k.copy(), k.copy(), np.zeros(len(points))
+    for a in (k - 1, k):                          # the segments before and after row k
+        b = a + 1
+        valid = (a >= 0) & (b < n)
+        a_, b_ = np.clip(a, 0, n - 1), np.clip(b, 0, n - 1)
+        valid &= key[a_] == key[b_]
+        ab = true_pts[b_] - true_pts[a_]
+        den = np.einsum("ij,ij->i", ab, ab)
+        t = np.clip(np.einsum("ij,ij->i", points - true_pts[a_], ab) / np.where(den > 0, den, 1.0), 0.0, 1.0)
+        d = np.linalg.norm(points - (true_pts[a_] + t[:, None] * ab), axis=1)
+        take = valid & (d < best_d)
+        best_d[take], lo[take], hi[take], w[take] = d[take], a_[take], b_[take], t[take]
+    lone = ~np.isfinite(best_d)
+    best_d[lone] = np.linalg.norm(points[lone] - true_pts[k[lone]], axis=1)
+    return TruthFoot(lo, hi, w, best_d)
 
 
 def format_evaluation(ev: FlightEvaluation) -> str:

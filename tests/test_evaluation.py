@@ -14,6 +14,41 @@ def _setup(repo_root):
     return corridor, span
 
 
+def _fixture_truth(repo_root):
+    """The fixture flight, its corridor and rules, conductors.csv rows and their world points."""
+    from clearance_engine.evaluation import CONDUCTORS_HEADER, _read
+    from clearance_engine.rules import load_ruleset
+
+    flight = repo_root / "fixtures" / "flights" / "farmland-survey-s0"
+    corridor = load_corridor(flight / "corridor.yaml")
+    rs = load_ruleset(corridor.standard, corridor.voltage_kv, profile=corridor.profile)
+    rows = _read(flight / "groundtruth" / "conductors.csv", CONDUCTORS_HEADER)
+    pts = corridor.to_world([float(r[3]) for r in rows], [float(r[2]) for r in rows],
+                            [float(r[4]) for r in rows])
+    return flight, corridor, rs, rows, pts
+
+
+def _judgement(rs, pts, clearance, ground_class, threshold_m, status):
+    """One frame's judgement of measurements at ``pts`` (local world m)."""
+    from clearance_engine.records import FrameJudgement
+
+    n = len(pts)
+    return FrameJudgement(
+        frame_ts=1, points_world=pts, conductor_id=np.full(n, None, object), span_id=np.full(n, None, object),
+        chainage_m=np.full(n, np.nan), ground_alt_m=pts[:, 2] - clearance,
+        ground_class=np.full(n, ground_class, object), clearance_m=clearance, threshold_m=np.full(n, threshold_m),
+        margin_m=np.full(n, 0.5), observed_depth_m=np.zeros(n), status=np.full(n, status, object),
+        rules_id=rs.id)
+
+
+def _manifest(rs, corridor, flight, extra=None):
+    from clearance_engine.store import RunManifest
+
+    return RunManifest.for_ruleset(rs, plugins=(), corridor_line_id=corridor.line_id,
+                                   corridor_path=str(flight / "corridor.yaml"), corridor_sha256="0" * 64,
+                                   local_crs=corridor.crs_local, software_version="test", extra=extra or {})
+
+
 def test_a_track_over_an_extended_obstacle_finds_its_minimum_point(repo_root):
     corridor, span = _setup(repo_root)
     # The track's smallest clearance was measured at chainage 100 m, the true
@@ -38,18 +73,11 @@ def test_false_tracks_are_those_over_no_true_break(repo_root, tmp_path):
     """A track away from its obstacle's minimum (another conductor over a wide
     roof) is not false when the truth breaks the rule under it; one over
     clear ground is."""
-    from clearance_engine.evaluation import (CONDUCTORS_HEADER, OBSTACLES_HEADER, _read, _threshold,
-                                             evaluate_flight)
+    from clearance_engine.evaluation import OBSTACLES_HEADER, _read, _threshold, evaluate_flight
     from clearance_engine.records import Track
-    from clearance_engine.rules import load_ruleset
-    from clearance_engine.store import FindingsStore, RunManifest
+    from clearance_engine.store import FindingsStore
 
-    flight = repo_root / "fixtures" / "flights" / "farmland-survey-s0"
-    corridor = load_corridor(flight / "corridor.yaml")
-    rs = load_ruleset(corridor.standard, corridor.voltage_kv, profile=corridor.profile)
-    rows = _read(flight / "groundtruth" / "conductors.csv", CONDUCTORS_HEADER)
-    pts = corridor.to_world([float(r[3]) for r in rows], [float(r[2]) for r in rows],
-                            [float(r[4]) for r in rows])
+    flight, corridor, rs, rows, pts = _fixture_truth(repo_root)
     thr = np.array([_threshold(rs, r[6]) for r in rows])
     clear = np.array([float(r[7]) for r in rows])
     breaks = np.flatnonzero(np.isfinite(thr) & (clear < thr))
@@ -60,11 +88,8 @@ def test_false_tracks_are_those_over_no_true_break(repo_root, tmp_path):
         return Track(tid, corridor.spans[0].id, "tree", 3.5, 1.0, float("nan"), np.asarray(p, float),
                      float("nan"), float("nan"), 1, 1, 1)
 
-    manifest = RunManifest.for_ruleset(rs, plugins=(), corridor_line_id=corridor.line_id,
-                                       corridor_path=str(flight / "corridor.yaml"), corridor_sha256="0" * 64,
-                                       local_crs=corridor.crs_local, software_version="test")
     with FindingsStore(tmp_path / "f.db") as store:
-        run = store.open_run(manifest)
+        run = store.open_run(_manifest(rs, corridor, flight))
         # the breaking true point farthest from every obstacle's minimum
         obst = _read(flight / "groundtruth" / "obstacles.csv", OBSTACLES_HEADER)
         mins = corridor.to_world([float(r[3]) for r in obst], [float(r[2]) for r in obst],
@@ -115,9 +140,8 @@ def test_eval_flight_scores_the_judges_measurand_when_support_truth_exists(repo_
                                              evaluate_flight, format_evaluation)
     from clearance_engine.fixtures.sim import write_support_truth
     from clearance_engine.fixtures.world import build_world
-    from clearance_engine.records import FrameJudgement
     from clearance_engine.rules import load_ruleset
-    from clearance_engine.store import FindingsStore, RunManifest
+    from clearance_engine.store import FindingsStore
 
     src = repo_root / "fixtures" / "flights" / "farmland-survey-s0"
     flight = tmp_path / "flight"
@@ -140,18 +164,9 @@ def test_eval_flight_scores_the_judges_measurand_when_support_truth_exists(repo_
     rs = load_ruleset(corridor.standard, corridor.voltage_kv, profile=corridor.profile)
     pts = corridor.to_world([float(rows[i][3]) for i in pick], [float(rows[i][2]) for i in pick],
                             [float(rows[i][4]) for i in pick])
-    n = len(pick)
     clearance = within[pick]                     # a perfect measurement of the measurand
-    judgement = FrameJudgement(
-        frame_ts=1, points_world=pts, conductor_id=np.full(n, None, object), span_id=np.full(n, None, object),
-        chainage_m=np.full(n, np.nan), ground_alt_m=pts[:, 2] - clearance,
-        ground_class=np.full(n, "tree", object), clearance_m=clearance, threshold_m=np.full(n, 3.5),
-        margin_m=np.full(n, 0.5), observed_depth_m=np.zeros(n), status=np.full(n, "unverified", object),
-        rules_id=rs.id)
-    manifest = RunManifest.for_ruleset(rs, plugins=(), corridor_line_id=corridor.line_id,
-                                       corridor_path=str(flight / "corridor.yaml"), corridor_sha256="0" * 64,
-                                       local_crs=corridor.crs_local, software_version="test",
-                                       extra={"judge_params": {"support_radius_m": 0.5}})
+    judgement = _judgement(rs, pts, clearance, "tree", 3.5, "unverified")
+    manifest = _manifest(rs, corridor, flight, {"judge_params": {"support_radius_m": 0.5}})
     with FindingsStore(tmp_path / "f.db") as store:
         run = store.open_run(manifest)
         store.write_frame(run, judgement)
@@ -170,7 +185,7 @@ def test_eval_flight_scores_the_judges_measurand_when_support_truth_exists(repo_
     cells[7], cells[8] = "tree", "1.0"
     text[half[pick[-1]]] = ",".join(cells)
     support_path.write_text("\n".join(text) + "\n")
-    safe = dataclasses.replace(judgement, status=np.full(n, "safe", object))
+    safe = dataclasses.replace(judgement, status=np.full(len(pick), "safe", object))
     with FindingsStore(tmp_path / "g.db") as store:
         store.write_frame(store.open_run(manifest), safe)
         ev = evaluate_flight(flight, store, rs)
@@ -185,3 +200,56 @@ def test_eval_flight_scores_the_judges_measurand_when_support_truth_exists(repo_
         (flight / "groundtruth" / "support.csv").write_text("\n".join(text[:-1]) + "\n")
         with pytest.raises(RecordingError, match="support.csv"):
             evaluate_flight(flight, store, rs)
+
+
+def test_truth_foot_interpolates_between_the_rows_of_one_conductor():
+    """A measurement between two 0.25 m samples is scored against the truth
+    there, not against the nearer sample; rows of another conductor or span
+    never pair."""
+    from clearance_engine.evaluation import truth_foot
+
+    rows = [["A", "S1"], ["A", "S1"], ["A", "S1"], ["B", "S1"], ["A", "S2"]]
+    true_pts = np.array([[0.0, 0, 10], [0.25, 0, 10], [0.5, 0, 10], [0.75, 0, 10], [5.0, 0, 10]])
+    clearance = np.array([10.0, 11.0, 13.0, 0.0, 4.0])
+    meas = np.array([
+        [0.35, 0.1, 10.0],      # 40 % of the way from row 1 to row 2, 0.1 m beside
+        [0.25, 0.0, 10.0],      # on row 1
+        [0.66, 0.0, 10.0],      # past row 2, where A ends: B's lone row is nearer
+        [5.1, 0.0, 10.2],       # the lone row of span S2
+    ])
+    foot = truth_foot(meas, true_pts, rows)
+    got = foot.interpolate(clearance)
+    assert got[0] == pytest.approx(11.8) and foot.dist_m[0] == pytest.approx(0.1)
+    assert got[1] == pytest.approx(11.0) and foot.dist_m[1] == pytest.approx(0.0)
+    # B (0.09 m) has no segment, so its own row stands
+    assert got[2] == pytest.approx(0.0) and foot.dist_m[2] == pytest.approx(0.09)
+    assert got[3] == pytest.approx(4.0) and foot.dist_m[3] == pytest.approx(np.hypot(0.1, 0.2))
+    assert list(foot.nearer(np.array(["a0", "a1", "a2", "b", "s2"], dtype=object))) == ["a1", "a1", "b", "s2"]
+    # strict safety: between a breaking row and a clear one counts as breaking,
+    # on a clear row next to a breaking one does not
+    breaking = np.array([False, False, True, False, False])
+    assert list(foot.either(breaking)) == [True, False, False, False]
+
+
+def test_eval_flight_scores_a_measurement_between_rows_against_the_truth_there(repo_root, tmp_path):
+    """Halfway between two rows whose plumb clearances differ, a measurement
+    of their mean has no error (against the nearer row it would have half
+    the difference)."""
+    from clearance_engine.evaluation import evaluate_flight
+    from clearance_engine.store import FindingsStore
+
+    flight, corridor, rs, rows, pts = _fixture_truth(repo_root)
+    clear = np.array([float(r[7]) for r in rows])
+    same = np.array([rows[i][:2] == rows[i + 1][:2] for i in range(len(rows) - 1)])
+    step = np.abs(np.diff(clear))
+    pick = np.flatnonzero(same & (step > 0.5) & (step < 3.0))[:10]
+    assert len(pick) >= 3
+    mid = 0.5 * (pts[pick] + pts[pick + 1])
+    truth = 0.5 * (clear[pick] + clear[pick + 1])
+    with FindingsStore(tmp_path / "f.db") as store:
+        store.write_frame(store.open_run(_manifest(rs, corridor, flight)),
+                          _judgement(rs, mid, truth, "other", 7.5, "unverified"))
+        ev = evaluate_flight(flight, store, rs)
+    assert ev.on_true_conductor_pct == 100.0
+    assert ev.clearance_mae_m == pytest.approx(0.0, abs=1e-3)
+    assert 0.5 * step[pick].mean() > 0.25          # what the nearer row would have given
