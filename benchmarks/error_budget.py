@@ -74,13 +74,13 @@ def main(argv=None) -> int:
     top_true, _ = world.support_top(true_s, radius)
     top_meas, _ = world.support_top(meas_s, radius)
 
-    err = clear[ok] - foot.interpolate(true_clear)[ok]
+    err = clear[ok] - foot.nearer(true_clear)[ok]          # as `clearance eval flight`
     parts = [
         ("total, against directly below", err),
         ("total, against the measurand", (meas_s[:, 2] - ground_s) - (true_s[:, 2] - top_true)),
         ("conductor height", meas_s[:, 2] - true_s[:, 2]),
         ("conductor plan", np.hypot(*(meas_s[:, :2] - true_s[:, :2]).T)),
-        ("definition (clearance)", (true_s[:, 2] - top_true) - foot.interpolate(true_clear)[ok]),
+        ("definition (clearance)", (true_s[:, 2] - top_true) - foot.nearer(true_clear)[ok]),
         ("plan shift (ground)", top_meas - top_true),
         ("ground (measured - measurand)", ground_s - top_meas),
     ]

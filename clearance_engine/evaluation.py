@@ -9,7 +9,7 @@ the judge's own measurand: the highest true surface within the run's
 support radius of the true conductor point (judge.JudgeParams; at a crown
 rim the two differ by metres, see docs/RESULTS.md). A measurement's true
 point is its foot on the sampled true conductor (``truth_foot``), the truth
-there interpolated between the two rows around it. Also: the share of
+there taken from the two rows around it. Also: the share of
 measurements lying on a true conductor,
 violating obstacles found as violation tracks (within 2 m in plan), false
 violation tracks (neither near a violating obstacle's minimum nor within
@@ -108,7 +108,12 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
         if support is not None:
             ev.support_radius_m = radius
         if ok.any():
-            err = clear[ok] - foot.interpolate(true_clear)[ok]
+            # The surface directly below has edges (a crown's outline, an
+            # eave): a blend of the rows either side of one is a height
+            # nothing has, so the plumb truth is the nearer row's. The
+            # highest surface within the radius varies smoothly along the
+            # line and is interpolated.
+            err = clear[ok] - foot.nearer(true_clear)[ok]
             ev.clearance_mae_m = float(np.abs(err).mean())
             ev.clearance_p95_m = float(np.percentile(np.abs(err), 95))
             ev.clearance_bias_m = float(err.mean())

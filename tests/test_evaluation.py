@@ -232,24 +232,35 @@ def test_truth_foot_interpolates_between_the_rows_of_one_conductor():
 
 
 def test_eval_flight_scores_a_measurement_between_rows_against_the_truth_there(repo_root, tmp_path):
-    """Halfway between two rows whose plumb clearances differ, a measurement
-    of their mean has no error (against the nearer row it would have half
-    the difference)."""
-    from clearance_engine.evaluation import evaluate_flight
+    """A quarter of the way from one row to the next, a measurement is scored
+    against the measurand interpolated there (the nearer row would be off by
+    a quarter of their difference) and against the nearer row's plumb truth
+    (a blend across a crown's edge is a height nothing has)."""
+    import shutil
+
+    from clearance_engine.evaluation import SUPPORT_HEADER, evaluate_flight
     from clearance_engine.store import FindingsStore
 
-    flight, corridor, rs, rows, pts = _fixture_truth(repo_root)
-    clear = np.array([float(r[7]) for r in rows])
+    src, corridor, rs, rows, pts = _fixture_truth(repo_root)
+    flight = tmp_path / "flight"
+    (flight / "groundtruth").mkdir(parents=True)
+    shutil.copy(src / "corridor.yaml", flight / "corridor.yaml")
+    for name in ("conductors.csv", "obstacles.csv"):
+        shutil.copy(src / "groundtruth" / name, flight / "groundtruth" / name)
+    plumb = np.array([float(r[7]) for r in rows])
+    # a measurand 2 m below the plumb clearance on every other row: a step
+    # between any two neighbours
+    support = plumb - 2.0 * (np.arange(len(rows)) % 2)
+    lines = [",".join(SUPPORT_HEADER)] + [f"{','.join(r[:5])},0.5,0,other,{c:.4f}" for r, c in zip(rows, support)]
+    (flight / "groundtruth" / "support.csv").write_text("\n".join(lines) + "\n")
     same = np.array([rows[i][:2] == rows[i + 1][:2] for i in range(len(rows) - 1)])
-    step = np.abs(np.diff(clear))
-    pick = np.flatnonzero(same & (step > 0.5) & (step < 3.0))[:10]
-    assert len(pick) >= 3
-    mid = 0.5 * (pts[pick] + pts[pick + 1])
-    truth = 0.5 * (clear[pick] + clear[pick + 1])
+    pick = np.flatnonzero(same)[::97][:10]
+    at = 0.75 * pts[pick] + 0.25 * pts[pick + 1]
+    measured = 0.75 * support[pick] + 0.25 * support[pick + 1]
     with FindingsStore(tmp_path / "f.db") as store:
         store.write_frame(store.open_run(_manifest(rs, corridor, flight)),
-                          _judgement(rs, mid, truth, "other", 7.5, "unverified"))
+                          _judgement(rs, at, measured, "other", 7.5, "unverified"))
         ev = evaluate_flight(flight, store, rs)
     assert ev.on_true_conductor_pct == 100.0
-    assert ev.clearance_mae_m == pytest.approx(0.0, abs=1e-3)
-    assert 0.5 * step[pick].mean() > 0.25          # what the nearer row would have given
+    assert ev.support_mae_m == pytest.approx(0.0, abs=1e-3)          # the nearer row: 0.5 m
+    assert ev.clearance_mae_m == pytest.approx(np.abs(measured - plumb[pick]).mean(), abs=1e-3)
