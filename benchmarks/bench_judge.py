@@ -6,9 +6,13 @@ crowns and flat-roofed buildings, 0.05 m stereo noise and 0.1 % spikes;
 two circuits of three sagging conductors along it.
 
     .venv/bin/python benchmarks/bench_judge.py [--runs 7] [--conductor 20000] [--ground 1000000]
+    .venv/bin/python benchmarks/bench_judge.py --cells 0.25     # as the pipeline hands ground over
 
 Prints the median wall time of judge_frame (target: < 0.3 s on the 2-core
-dev machine), its CPU time and the status counts.
+dev machine), its CPU time and the status counts, with the default params
+and, interleaved in the same run, without the rim interpolation
+(rim_reach_m=0). --cells M first reduces the cloud to one point per M m
+cell (onboard.pipeline.reduce_cells), which is what the rim works on.
 """
 from __future__ import annotations
 
@@ -82,22 +86,31 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=7)
     ap.add_argument("--conductor", type=int, default=20_000)
     ap.add_argument("--ground", type=int, default=1_000_000)
+    ap.add_argument("--cells", type=float, default=None, metavar="M",
+                    help="reduce the ground to one point per M m cell first (as the pipeline does)")
     args = ap.parse_args()
     cond, ground, lab, depth = scene(args.conductor, args.ground)
+    if args.cells:
+        from clearance_engine.onboard.pipeline import reduce_cells
+
+        ground, lab, _ = reduce_cells(ground, lab, args.cells, 1)
     rs = ruleset_220kv()
-    params = JudgeParams()
-    times, cpu = [], []
+    variants = {"default": JudgeParams(), "rim_reach_m=0": JudgeParams(rim_reach_m=0.0)}
+    times = {k: [] for k in variants}
+    cpu = {k: [] for k in variants}
+    out = {}
     for _ in range(args.runs):
-        t0, c0 = time.perf_counter(), time.process_time()
-        j = judge_frame(1, cond, ground, lab, rs, observed_depth_m=depth, params=params)
-        times.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-    # CPU time too: the dev machine is shared, wall time is noisy.
-    print(f"judge_frame: {args.conductor} conductor points x {args.ground} ground points: "
-          f"median {statistics.median(times):.3f} s, min {min(times):.3f} s wall, "
-          f"median {statistics.median(cpu):.3f} s CPU over {args.runs} runs")
-    print("status counts:", j.counts())
-    print("no surface:", int(np.isnan(j.clearance_m).sum()))
+        for name, params in variants.items():          # interleaved: the machine is noisy
+            t0, c0 = time.perf_counter(), time.process_time()
+            out[name] = judge_frame(1, cond, ground, lab, rs, observed_depth_m=depth, params=params)
+            times[name].append(time.perf_counter() - t0)
+            cpu[name].append(time.process_time() - c0)
+    for name in variants:
+        # CPU time too: the dev machine is shared, wall time is noisy.
+        print(f"judge_frame ({name}): {args.conductor} conductor points x {len(ground)} ground points: "
+              f"median {statistics.median(times[name]):.3f} s, min {min(times[name]):.3f} s wall, "
+              f"median {statistics.median(cpu[name]):.3f} s CPU over {args.runs} runs")
+        print("  status counts:", out[name].counts(), " no surface:", int(np.isnan(out[name].clearance_m).sum()))
 
 
 if __name__ == "__main__":

@@ -14,6 +14,25 @@ ground below
     stereo spike). Otherwise the maximum is kept, so a tree crown's top
     counts (conservative: a higher ground means a smaller clearance). The
     class below is the class of the point chosen as the top.
+    *Rim*: where the surface rises outwards (a crown's flank), its highest
+    part within the disk lies on the rim, but sampled ground (the pipeline
+    keeps one point per 0.25 m cell) rarely has a point there: the highest
+    in-disk point sits about half a cell inside and reads low by the slope
+    times that (riverhill s12: 0.2-0.6 m, docs/RESULTS.md). So a point just
+    outside the disk (within ``rim_reach_m`` of it), higher than the top and
+    not above the conductor, is joined to each in-disk point within
+    ``rim_reach_m`` of it and not above the top, and the surface is
+    interpolated linearly to where the segment crosses the rim; the highest
+    such value, if above the top, is the top, with the outer point's class.
+    On a flank that is the surface at the rim; across a step (an eave) it is
+    the expected height below the rim for an edge lying anywhere in the gap
+    between the two samples. It only ever raises the top (conservative). Of
+    each grid cell only its ``_RIM_PER_CELL`` highest candidate points take
+    part (every point of cell-reduced ground). A disk sampled densely (its
+    inside cells holding ``_RIM_DENSE_PER_CELL`` or more points apiece, a
+    raw depth map's cloud) has samples within about a spacing of its rim
+    already; there the step is skipped (it would add at most the slope times
+    that spacing, at a cost growing with the square of the density).
     *Fill*: without direct support (fewer than ``min_support_points``), the
     mean of the tops (highest point not above the conductor) of the grid
     cells whose centres lie within ``fill_radius_m``, as the published
@@ -46,9 +65,11 @@ meets its support disk, a binary search finds the highest point of the cell
 not above the conductor; cells lying wholly inside the disk need no distance
 test, the others are walked downwards (vectorized over all queries) until
 enough in-radius points are found or their points fall below what the
-inside cells already hold. Ground outside the conductors' reach is dropped
-before the sort. Of points at exactly the same height, either class may be
-reported.
+inside cells already hold. The rim step then searches, per conductor
+point, the cells meeting the ring outside the disk for points above the
+top, and around each of those the cells meeting the disk for partners.
+Ground outside the conductors' reach is dropped before the sort. Of points
+at exactly the same height, either class may be reported.
 """
 from __future__ import annotations
 
@@ -72,6 +93,11 @@ _Z_BITS = 32
 _WALK_STEPS = 12
 # Grids up to this many cells use dense per-cell arrays (<= 64 MB).
 _DENSE_CELLS = 2 ** 23
+# Rim interpolation: points per grid cell taken as outer samples / in-disk
+# partners; disks whose inside cells hold at least _RIM_DENSE_PER_CELL points
+# apiece (spacing under about 0.09 m in 0.25 m cells) skip it.
+_RIM_PER_CELL = 4
+_RIM_DENSE_PER_CELL = 8
 
 
 @dataclass(frozen=True)
@@ -98,6 +124,11 @@ class JudgeParams:
     hidden_edge_m:      unmeasured surface points (judge_frame's
                         unmeasured_points_world) this far above the measured
                         top hide what the clearance is to.
+    rim_reach_m:        the rim interpolation (module docstring) joins samples
+                        this far apart, outer ones up to this far outside the
+                        disk: about the diagonal of the pipeline's 0.25 m
+                        ground cell, so the neighbour across the rim of a
+                        cell-sampled surface is in reach; 0 disables.
     """
 
     support_radius_m: float = 0.5
@@ -110,6 +141,7 @@ class JudgeParams:
     require_column_to_surface: bool = True
     surface_match_m: float = 0.5
     hidden_edge_m: float = 1.0
+    rim_reach_m: float = 0.35
 
     def __post_init__(self):
         if not (self.support_radius_m > 0 and math.isfinite(self.support_radius_m)):
@@ -126,6 +158,9 @@ class JudgeParams:
                                  f"got {self.surface_match_m}")
         if not self.hidden_edge_m >= 0:
             raise ClearanceError(f"JudgeParams.hidden_edge_m must be >= 0, got {self.hidden_edge_m}")
+        if not 0 <= self.rim_reach_m <= self.support_radius_m:
+            raise ClearanceError("JudgeParams.rim_reach_m must be in [0, support_radius_m], "
+                                 f"got {self.rim_reach_m}")
         if not self.outlier_gap_m > 0:
             raise ClearanceError(f"JudgeParams.outlier_gap_m must be > 0, got {self.outlier_gap_m}")
         if self.cell_size_m is not None and not (0 < self.cell_size_m <= self.support_radius_m):
@@ -202,7 +237,8 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
         edges = check_shape(unmeasured_points_world, ["K", 3], "unmeasured_points_world")
         if len(edges) and np.isfinite(ground_alt).any():
             # direct support only: a fill from neighbouring cells is no evidence here
-            edge_alt, _ = ground_below(cond, edges, np.zeros(len(edges), dtype=np.int64), params, fill=False)
+            edge_alt, _ = ground_below(cond, edges, np.zeros(len(edges), dtype=np.int64), params,
+                                       fill=False, rim=False)
             with np.errstate(invalid="ignore"):
                 hidden = edge_alt > ground_alt + params.hidden_edge_m
     surface = np.isfinite(ground_alt)
@@ -284,9 +320,10 @@ def decide_status(clearance_m, threshold_m, margin_m, observed_depth_m, max_vert
 
 
 def ground_below(cond: np.ndarray, ground: np.ndarray, labels: np.ndarray,
-                 params: JudgeParams = JudgeParams(), fill: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """Top of what stands below each conductor point (direct support, then,
-    with ``fill``, the fill).
+                 params: JudgeParams = JudgeParams(), fill: bool = True,
+                 rim: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Top of what stands below each conductor point (direct support, with
+    ``rim`` raised to the rim interpolation, then, with ``fill``, the fill).
 
     cond:   (N, 3) float64, conductor points, world frame.
     ground: (M, 3) float64, ground points, world frame.
@@ -307,7 +344,9 @@ def ground_below(cond: np.ndarray, ground: np.ndarray, labels: np.ndarray,
     r = params.support_radius_m
     reach_d = int(math.ceil(r / cs))                       # direct: cells either side
     reach_f = max(reach_d, int(math.ceil(params.fill_radius_m / cs)))
-    pad = (reach_f + 3) * cs                             # keeps every probed cell on the grid
+    reach_r = int(math.ceil((r + params.rim_reach_m) / cs))      # rim: outer samples
+    reach_p = int(math.ceil(params.rim_reach_m / cs))            # and their partners
+    pad = (max(reach_f, reach_r + reach_p) + 3) * cs       # keeps every probed cell on the grid
     x0, y0 = px.min() - pad, py.min() - pad
     x1, y1 = px.max() + pad, py.max() + pad
     nx = int((x1 - x0) // cs) + 1
@@ -371,6 +410,22 @@ def ground_below(cond: np.ndarray, ground: np.ndarray, labels: np.ndarray,
     direct = n_sup >= params.min_support_points
     top_z = np.where(spike, z2, z1)
     top_l = np.where(spike, l2, l1)
+    if rim and params.rim_reach_m > 0 and direct.any():
+        # Density of the cells wholly inside each disk: where they hold
+        # _RIM_DENSE_PER_CELL points apiece or more, samples lie within about
+        # a spacing of the rim already.
+        inside = np.flatnonzero(q_in)
+        n_in = np.bincount(qcond[inside], weights=hi[inside] - lo[inside], minlength=nv)
+        c_in = np.bincount(qcond[inside], minlength=nv)
+        d_idx = np.flatnonzero(direct & (n_in < _RIM_DENSE_PER_CELL * np.maximum(c_in, 1)))
+        if d_idx.size:
+            cells_r = _CellIndex(ground, labels, gsel, gkey, ckey[d_idx], reach_r + reach_p, nx * ny, ny)
+            rim_z, rim_l = _rim_support(cells_r, px[d_idx], py[d_idx], pz[d_idx], top_z[d_idx],
+                                        cix[d_idx], ciy[d_idx], x0, y0, cs, ny, r, params.rim_reach_m,
+                                        reach_r, reach_p)
+            up = rim_z > top_z[d_idx]
+            top_z[d_idx[up]] = rim_z[up]
+            top_l[d_idx[up]] = rim_l[up]
     alt[ci[direct]] = top_z[direct]
     cls[ci[direct]] = top_l[direct]
 
@@ -551,6 +606,86 @@ def _direct_support(k, nv, nqc, qkey, qcond, lo, hi, q_in, px, py, r, cells: _Ce
     l2 = np.where(use_same, l_same, l_other)
     n_sup = nf.reshape(nv, nqc).sum(axis=1)
     return z1, l1, z2, l2, n_sup
+
+
+def _take_highest(lo: np.ndarray, hi: np.ndarray, per: int) -> tuple[np.ndarray, np.ndarray]:
+    """Of each range [lo, hi) of a height-sorted cell, its ``per`` last
+    (highest) indices: (query index, point index) pairs, flat."""
+    cnt = np.clip(hi - lo, 0, per)
+    q = np.repeat(np.arange(len(lo)), cnt)
+    start = np.cumsum(cnt) - cnt
+    j = hi[q] - 1 - (np.arange(q.size) - start[q])
+    return q, j
+
+
+def _near_far2(x, edge, cs):
+    """Per axis, squared distance from each x (n,) to the nearest and the
+    farthest point of the cells with lower edges ``edge`` (n, side), side cs."""
+    d = edge - x[:, None]
+    near = np.maximum(np.maximum(d, -d - cs), 0.0)
+    far = np.maximum(np.abs(d), np.abs(d + cs))
+    return near * near, far * far
+
+
+def _rim_support(cells: _CellIndex, px, py, pz, top, cix, ciy, x0, y0, cs, ny, r, reach,
+                 reach_r, reach_p) -> tuple[np.ndarray, np.ndarray]:
+    """The rim interpolation (module docstring) for directly supported
+    conductor points at (px, py, pz) with tops ``top``, each (n,), in grid
+    cells (cix, ciy). Returns (height (n,) -inf where none, label (n,))."""
+    n = len(px)
+    out_z = np.full(n, -np.inf)
+    out_l = np.full(n, -1, dtype=np.int64)
+    if cells.size == 0:
+        return out_z, out_l
+    gx, gy, gz, gl = cells.gx, cells.gy, cells.gz, cells.gl
+    # Outer samples: above the top, not above the conductor, in the ring
+    # r < d <= r + reach; only cells meeting the ring are searched.
+    offs = np.arange(-reach_r, reach_r + 1)
+    near2, far2 = _near_far2(px, x0 + (cix[:, None] + offs[None, :]) * cs, cs)
+    ny2, fy2 = _near_far2(py, y0 + (ciy[:, None] + offs[None, :]) * cs, cs)
+    near2 = near2[:, :, None] + ny2[:, None, :]
+    far2 = far2[:, :, None] + fy2[:, None, :]
+    qc, ox, oy = np.nonzero((near2 <= (r + reach) ** 2) & (far2 > r * r))
+    qkey = (cix[qc] + offs[ox]) * ny + (ciy[qc] + offs[oy])
+    qs, j = _take_highest(cells.end_below(qkey, top[qc]), cells.end_below(qkey, pz[qc]), _RIM_PER_CELL)
+    c = qc[qs]
+    d2 = (gx[j] - px[c]) ** 2 + (gy[j] - py[c]) ** 2
+    ring = (d2 > r * r) & (d2 <= (r + reach) ** 2) & (gz[j] > top[c])
+    c, j = c[ring], j[ring]
+    if c.size == 0:
+        return out_z, out_l
+    # In-disk partners within reach of each outer sample, not above the top.
+    qx = ((gx[j] - x0) // cs).astype(np.int64)
+    qy = ((gy[j] - y0) // cs).astype(np.int64)
+    offs = np.arange(-reach_p, reach_p + 1)
+    lx = x0 + (qx[:, None] + offs[None, :]) * cs        # the cells' lower edges
+    ly = y0 + (qy[:, None] + offs[None, :]) * cs
+    from_sample = [_near_far2(v, edge, cs)[0] for v, edge in ((gx[j], lx), (gy[j], ly))]
+    from_cond = [_near_far2(v, edge, cs)[0] for v, edge in ((px[c], lx), (py[c], ly))]
+    pq, ox, oy = np.nonzero((from_sample[0][:, :, None] + from_sample[1][:, None, :] <= reach * reach)
+                            & (from_cond[0][:, :, None] + from_cond[1][:, None, :] <= r * r))
+    pkey = (qx[pq] + offs[ox]) * ny + (qy[pq] + offs[oy])
+    ps, a = _take_highest(cells.first_of(pkey), cells.end_below(pkey, top[c[pq]]), _RIM_PER_CELL)
+    k = pq[ps]                                     # outer-sample index of each pair
+    ck, jk = c[k], j[k]
+    wx, wy = gx[a] - px[ck], gy[a] - py[ck]        # partner relative to the conductor
+    vx, vy = gx[jk] - gx[a], gy[jk] - gy[a]        # partner -> outer sample
+    near = (wx ** 2 + wy ** 2 <= r * r) & (vx ** 2 + vy ** 2 <= reach * reach)
+    ck, jk, a, wx, wy, vx, vy = (v[near] for v in (ck, jk, a, wx, wy, vx, vy))
+    if ck.size == 0:
+        return out_z, out_l
+    # Where the segment partner -> outer sample leaves the disk: |w + t v| = r.
+    aa = vx ** 2 + vy ** 2
+    bb = 2.0 * (wx * vx + wy * vy)
+    cc = wx ** 2 + wy ** 2 - r * r                 # <= 0: the partner is inside
+    t = np.clip((-bb + np.sqrt(np.maximum(bb * bb - 4.0 * aa * cc, 0.0))) / (2.0 * aa), 0.0, 1.0)
+    z = gz[a] + t * (gz[jk] - gz[a])
+    o = np.lexsort((z, ck))
+    last = np.flatnonzero(np.r_[ck[o][1:] != ck[o][:-1], True])
+    best = o[last]
+    out_z[ck[best]] = z[best]
+    out_l[ck[best]] = gl[jk[best]]
+    return out_z, out_l
 
 
 def _check_labels(ground_labels, ground: np.ndarray, class_names) -> np.ndarray:

@@ -1,6 +1,8 @@
 """Plumb-line judge: ground below, clearance, rule lookup, status."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -116,14 +118,65 @@ def test_isolated_spike_is_rejected_but_a_real_top_is_kept():
 
 
 def test_support_radius_is_exact():
-    p = JudgeParams(support_radius_m=0.5, min_support_points=1)
+    p = JudgeParams(support_radius_m=0.5, min_support_points=1, rim_reach_m=0.0)
     ring_in = np.array([[0.49, 0.0, 15.0], [0.0, -0.49, 14.0]])
     ring_out = np.array([[0.51, 0.0, 18.0], [0.36, 0.36, 18.0]])   # 0.509 m away
     floor = np.array([[0.0, 0.0, 10.0]])
     g = np.vstack([ring_in, ring_out, floor])
-    j = judge_one(25.0, g, np.array([TREE, TREE, BUILDING, BUILDING, OTHER]), 30.0, params=p)
+    lab = np.array([TREE, TREE, BUILDING, BUILDING, OTHER])
+    j = judge_one(25.0, g, lab, 30.0, params=p)
     assert j.ground_alt_m[0] == pytest.approx(15.0)
     assert j.ground_class[0] == "tree"
+    # with the rim interpolation: (0.49, 0) at 15 m and (0.51, 0) at 18 m meet
+    # the rim halfway, at 16.5 m; the class is the outer sample's
+    j = judge_one(25.0, g, lab, 30.0, params=dataclasses.replace(p, rim_reach_m=0.35))
+    assert j.ground_alt_m[0] == pytest.approx(16.5)
+    assert j.ground_class[0] == "building"
+
+
+def test_rim_interpolation_reads_a_crown_flank_at_the_rim():
+    """A crown whose flank rises away from the conductor, sampled as the
+    pipeline's cells are (one point per 0.25 m cell, anywhere in it): the
+    highest surface within 0.5 m lies on the rim. The plain in-disk maximum
+    reads low by about the slope times half a cell; the rim interpolation
+    closes most of that, over many cell offsets and conductor positions."""
+    rng = np.random.default_rng(11)
+    slope = 3.0                                   # a steep flank, 72 deg
+    err_plain, err_rim = [], []
+    for _ in range(60):
+        cell = 0.25
+        gx, gy = np.meshgrid(np.arange(-3, 3, cell), np.arange(-3, 3, cell))
+        x = gx.ravel() + rng.uniform(0, cell, gx.size)
+        y = gy.ravel() + rng.uniform(0, cell, gx.size)
+        edge = rng.uniform(-0.2, 0.2)                # the flank starts here
+        z = 10.0 + slope * np.maximum(x - edge, 0.0)
+        ground = np.column_stack([x, y, z])
+        lab = np.full(len(ground), TREE)
+        true_top = 10.0 + slope * max(0.5 - edge, 0.0)
+        for params, err in ((JudgeParams(rim_reach_m=0.0), err_plain), (JudgeParams(), err_rim)):
+            alt, cls = ground_below(np.array([[0.0, 0.0, 30.0]]), ground, lab, params)
+            err.append(alt[0] - true_top)
+    err_plain, err_rim = np.array(err_plain), np.array(err_rim)
+    assert err_plain.mean() < -0.15                 # about slope x a third of a cell low
+    assert abs(err_rim.mean()) < 0.5 * abs(err_plain.mean())
+    assert np.abs(err_rim).mean() < 0.6 * np.abs(err_plain).mean()
+    assert (err_rim >= err_plain - 1e-9).all()       # it only ever raises the top
+
+
+def test_rim_interpolation_skips_a_densely_sampled_disk():
+    """A raw depth map's cloud (here 0.03 m spacing, 70 points per cell) has
+    samples at the rim already: the top is the plain in-disk maximum, within
+    the slope times a spacing of the truth."""
+    g = np.arange(-2, 2, 0.03)
+    xx, yy = np.meshgrid(g, g)
+    x, y = xx.ravel(), yy.ravel()
+    ground = np.column_stack([x, y, 10.0 + 3.0 * np.maximum(x, 0.0)])
+    lab = np.full(len(ground), TREE)
+    cond = np.array([[0.0, 0.0, 30.0]])
+    alt, _ = ground_below(cond, ground, lab, JudgeParams())
+    plain, _ = ground_below(cond, ground, lab, JudgeParams(rim_reach_m=0.0))
+    assert alt[0] == plain[0]
+    assert 10.0 + 3.0 * 0.5 - alt[0] < 3.0 * 0.03
 
 
 def test_fill_from_neighbouring_cells_when_no_direct_support():
@@ -332,6 +385,7 @@ def test_direct_support_matches_brute_force(seed, params, walk_steps, dense, mon
     n = 400
     cond = np.column_stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(3, 14, n)])
     cond[:100, :2] = rng.uniform(0.0, 2.0, (100, 2))     # over the clump
+    params = dataclasses.replace(params, rim_reach_m=0.0)     # the disk alone (rim: below)
     alt, cls = ground_below(cond, g, lab, params)
     ref_alt, ref_cls = reference_direct(cond, g, lab, params)
     direct = np.isfinite(ref_alt)
@@ -345,6 +399,68 @@ def test_direct_support_matches_brute_force(seed, params, walk_steps, dense, mon
         d2 = (g[:, 0] - cond[i, 0]) ** 2 + (g[:, 1] - cond[i, 1]) ** 2
         near = (d2 <= reach ** 2) & (g[:, 2] <= cond[i, 2] + 1e-6)
         assert alt[i] <= g[near, 2].max() + 1e-6
+
+
+def reference_rim(cond, ground, labels, p: JudgeParams):
+    """Loop version of the direct support with the rim interpolation."""
+    alt, cls = reference_direct(cond, ground, labels, p)
+    r, reach = p.support_radius_m, p.rim_reach_m
+    for i, (x, y, z) in enumerate(cond):
+        if not np.isfinite(alt[i]):
+            continue
+        top = alt[i]
+        d2 = (ground[:, 0] - x) ** 2 + (ground[:, 1] - y) ** 2
+        inner = np.flatnonzero((d2 <= r * r) & (ground[:, 2] <= top))
+        outer = np.flatnonzero((d2 > r * r) & (d2 <= (r + reach) ** 2)
+                               & (ground[:, 2] > top) & (ground[:, 2] <= z))
+        for q in outer:
+            for a in inner:
+                v = ground[q, :2] - ground[a, :2]
+                if v @ v > reach * reach:
+                    continue
+                w = ground[a, :2] - (x, y)
+                # the crossing of the rim, |w + t v| = r, solved with numpy's roots
+                t = max(np.roots([v @ v, 2 * w @ v, w @ w - r * r]).real)
+                h = ground[a, 2] + min(max(t, 0.0), 1.0) * (ground[q, 2] - ground[a, 2])
+                if h > alt[i]:
+                    alt[i], cls[i] = h, labels[q]
+    return alt, cls
+
+
+@pytest.mark.parametrize("seed, dense", [(0, True), (1, True), (2, False)])
+def test_rim_interpolation_matches_brute_force(seed, dense, monkeypatch):
+    """Cell-sampled ground (one point per 0.25 m cell, as the pipeline hands
+    it over) under crowns, roofs and noise, against the loop version."""
+    import clearance_engine.judge as judge_mod
+    if not dense:
+        monkeypatch.setattr(judge_mod, "_DENSE_CELLS", 0)
+    rng = np.random.default_rng(seed)
+    gx, gy = np.meshgrid(np.arange(-6, 6, 0.25), np.arange(-6, 6, 0.25))
+    x = gx.ravel() + rng.uniform(0, 0.25, gx.size)
+    y = gy.ravel() + rng.uniform(0, 0.25, gx.size)
+    z = 2.0 + rng.normal(0, 0.05, x.size)
+    lab = np.full(x.size, OTHER)
+    for cx, cy, h, rad in rng.uniform((-5, -5, 4, 0.8), (5, 5, 10, 2.5), (8, 4)):   # crowns
+        d = np.hypot(x - cx, y - cy)
+        crown = d < rad
+        z[crown] = np.maximum(z[crown], 2.0 + h * (1 - (d[crown] / rad) ** 2))
+        lab[crown] = TREE
+    roof = (np.abs(x - 2.0) < 1.5) & (np.abs(y + 3.0) < 1.0)    # a flat roof: eaves
+    z[roof], lab[roof] = 7.0, BUILDING
+    z[rng.random(x.size) < 0.01] += 3.0                          # spikes
+    g = np.column_stack([x, y, z])
+    n = 500
+    cond = np.column_stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(4, 14, n)])
+    params = JudgeParams()
+    alt, cls = ground_below(cond, g, lab, params)
+    ref_alt, ref_cls = reference_rim(cond, g, lab, params)
+    plain, _ = reference_direct(cond, g, lab, params)
+    direct = np.isfinite(ref_alt)
+    assert direct.sum() > 400
+    raised = direct & (ref_alt > plain + 1e-9)
+    assert raised.sum() > 50                     # the rim matters on this ground
+    np.testing.assert_allclose(alt[direct], ref_alt[direct], atol=1e-5)
+    np.testing.assert_array_equal(cls[direct], ref_cls[direct])
 
 
 # --- the invariant: never safe without the column observed ------------------------------
