@@ -59,7 +59,10 @@ class Engine:
         column_reaches_surface: (N,) bool or None, see judge.judge_frame.
         ground_view:            partial.GroundView of the ground pair, or None:
                                 with it, obstacles seen only in part (top outside
-                                the view) beside the columns become suspected tracks.
+                                the view) beside the columns become suspected tracks,
+                                and each column counts as observed no deeper than
+                                it stays wholly in view (judge.judge_frame's
+                                view_depth_m).
         ray_ends_world / ray_labels: (K, 3) / (K,) every matched ground point
                                 and its class (default: the ground points).
         unmeasured_points_world: (U, 3) or None, surface points seen but not
@@ -69,6 +72,10 @@ class Engine:
         """
         cond = check_shape(conductor_points_world, ["N", 3], "conductor_points_world")
         where = self.corridor.locate(cond)
+        # The part of each support column outside the ground camera's view
+        # was not observed, whatever rays crossed the rest of its disk.
+        view_depth = (None if ground_view is None
+                      else ground_view.column_depth_m(cond, self.judge_params.support_radius_m))
         judgement = judge_frame(
             int(frame_ts), cond, ground_points_world, ground_labels, self.ruleset,
             observed_depth_m=observed_depth_m, conductor_id=conductor_id,
@@ -76,6 +83,7 @@ class Engine:
             area=self.corridor.area_of(where.span_id), params=self.judge_params,
             column_reaches_surface=column_reaches_surface,
             unmeasured_points_world=unmeasured_points_world, free_depth_m=free_depth_m,
+            view_depth_m=view_depth,
         )
         partial = []
         if ground_view is not None:

@@ -176,7 +176,7 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
                 ruleset: RuleSet, *, observed_depth_m=None, conductor_id=None, span_id=None,
                 chainage_m=None, area=None, class_names=records.GROUND_CLASSES,
                 column_reaches_surface=None, unmeasured_points_world=None, free_depth_m=None,
-                params: JudgeParams = JudgeParams()) -> records.FrameJudgement:
+                view_depth_m=None, params: JudgeParams = JudgeParams()) -> records.FrameJudgement:
     """Judge every conductor point of one frame set against ``ruleset``.
 
     frame_ts:               int, ns, timestamp of the triggering upper-left frame.
@@ -208,6 +208,14 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
                             column disk (observability.ColumnObservation); where
                             no surface was measured, only this may prove the
                             column free (None: observed_depth_m).
+    view_depth_m:           (N,) float64 or None: how far below each point its
+                            support column (radius support_radius_m) stays
+                            wholly in the ground camera's view
+                            (partial.GroundView.column_depth_m). Nothing
+                            outside the view was observed, whatever rays
+                            crossed the rest of the disk: the observed depth
+                            is capped by it, after the surface match (None:
+                            no cap).
     Returns a records.FrameJudgement with every array of length N.
     """
     cond = check_shape(conductor_points_world, ["N", 3], "conductor_points_world")
@@ -230,6 +238,10 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
     if free_depth_m is not None:
         free = check_shape(free_depth_m, ["N"], "free_depth_m")
         check_same_length("conductor_points_world", cond, "free_depth_m", free)
+    view = None
+    if view_depth_m is not None:
+        view = check_shape(view_depth_m, ["N"], "view_depth_m")
+        check_same_length("conductor_points_world", cond, "view_depth_m", view)
 
     ground_alt, cls = ground_below(cond, ground, labels, params)
     hidden = np.zeros(n, dtype=bool)
@@ -278,6 +290,9 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
     maxv = maxv_tab[area_idx]
     if free is not None:
         depth = np.where(np.isfinite(clearance), depth, np.minimum(depth, free))
+    if view is not None:
+        with np.errstate(invalid="ignore"):
+            depth = np.where(view < depth, np.maximum(view, 0.0), depth)   # NaN view: no cap
 
     status = decide_status(clearance, threshold, margin, depth, maxv,
                            require_column_to_surface=params.require_column_to_surface)

@@ -112,6 +112,27 @@ class GroundView:
         head = s.min(axis=1)
         return np.where((g < 0).any(axis=1), 0.0, np.maximum(head, 0.0))
 
+    def column_depth_m(self, points_world, radius_m: float, sides: int = 16) -> np.ndarray:
+        """(M,) float64: how far below each point the vertical column of plan
+        radius ``radius_m`` stays wholly in view, from the point down (0
+        where its top already leaves the view, inf where it never leaves).
+
+        The column is convex and so is the view, so it is in view down to d
+        when both its rims are; the rim is taken as the ``sides``-gon that
+        circumscribes the circle. Per rim vertex and bounding plane the
+        in-view test is linear in d (n . (X - C) - d n_z >= 0)."""
+        p = check_shape(points_world, ["M", 3], "points_world")
+        a = np.linspace(0.0, 2.0 * np.pi, int(sides), endpoint=False)
+        reach = float(radius_m) / math.cos(math.pi / int(sides))
+        rim = np.stack([reach * np.cos(a), reach * np.sin(a), np.zeros_like(a)], axis=1)
+        top = (p[:, None, :] + rim[None, :, :]) - self.camera_world                  # (M, S, 3)
+        g = top @ self.normals_world.T                                                 # (M, S, K)
+        nz = self.normals_world @ _UP                                                  # (K,)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = np.where(nz > 0, g / nz, np.inf)          # where going down crosses the plane
+        depth = d.min(axis=(1, 2))
+        return np.where((g < 0).any(axis=(1, 2)), 0.0, np.maximum(depth, 0.0))
+
     def edge_px(self, points_world) -> np.ndarray:
         """(M,) float64: angle, in pixels, between the ray to each point and
         the ray to where the vertical above it leaves the view (inf: never)."""

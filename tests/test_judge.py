@@ -610,6 +610,27 @@ def test_an_unmeasured_edge_above_the_measured_top_withholds_the_clearance():
         JudgeParams(hidden_edge_m=-1.0)
 
 
+def test_view_depth_caps_the_observed_depth_after_the_surface_match():
+    """A column seen by rays down to its surface (12 m) but leaving the ground
+    camera's view at 5 m below the conductor is observed to 5 m only:
+    unverified, with that depth exported. A violation needs no depth; a NaN
+    view depth caps nothing."""
+    g, lab = flat_ground(10.0, OTHER)
+    base = dict(column_reaches_surface=np.array([True]), area="non_residential")
+    j = judge_one(22.0, g, lab, 11.9, **base)
+    assert j.status[0] == "safe" and j.observed_depth_m[0] == pytest.approx(12.0)
+    j = judge_one(22.0, g, lab, 11.9, view_depth_m=np.array([5.0]), **base)
+    assert j.status[0] == "unverified" and j.observed_depth_m[0] == pytest.approx(5.0)
+    j = judge_one(22.0, g, lab, 11.9, view_depth_m=np.array([np.inf]), **base)
+    assert j.status[0] == "safe"
+    j = judge_one(22.0, g, lab, 11.9, view_depth_m=np.array([np.nan]), **base)
+    assert j.status[0] == "safe"
+    j = judge_one(15.0, g, lab, 4.9, view_depth_m=np.array([0.0]), **base)     # 5 m < 6.5 m
+    assert j.status[0] == "violation"
+    with pytest.raises(ShapeError, match="view_depth_m"):
+        judge_one(22.0, g, lab, 11.9, view_depth_m=np.array([1.0, 2.0]))
+
+
 def test_free_space_alone_must_be_seen_over_the_whole_disk():
     g, lab = flat_ground(10.0, OTHER)
     cond = np.array([[0.0, 0.0, 30.0], [50.0, 50.0, 30.0]])     # over ground / over nothing measured

@@ -147,6 +147,98 @@ def test_headroom_matches_stepping_up_through_the_image(roll_deg, pitch_deg):
         assert h == pytest.approx(brute, abs=0.02)
 
 
+@pytest.mark.parametrize("roll_deg,pitch_deg", [(0.0, 60.0), (30.0, 45.0), (-25.0, 80.0)])
+def test_column_depth_matches_stepping_down_the_column(roll_deg, pitch_deg):
+    """How far a 0.5 m column stays wholly in view, against sampling its rim
+    while stepping down; 0 where its top rim is already outside."""
+    cam = Camera(pitch_deg=pitch_deg)
+    r = math.radians(roll_deg)
+    cam.R = cam.R @ np.array([[math.cos(r), -math.sin(r), 0.0], [math.sin(r), math.cos(r), 0.0],
+                              [0, 0, 1.0]])
+    view = cam.view()
+    rng = np.random.default_rng(3)
+    uv = rng.uniform([-40, -40], [W + 40, H + 40], size=(40, 2))    # some just outside
+    depth = rng.uniform(20.0, 40.0, 40)
+    rays = np.column_stack([(uv[:, 0] - (W - 1) / 2) / F, (uv[:, 1] - (H - 1) / 2) / F, np.ones(40)])
+    tops = cam.to_world(rays * depth[:, None])
+    got = view.column_depth_m(tops, 0.5)
+    a = np.linspace(0, 2 * np.pi, 90, endpoint=False)
+    rim = np.column_stack([0.5 * np.cos(a), 0.5 * np.sin(a), np.zeros_like(a)])
+    steps = np.arange(0.0, 40.0, 0.01)
+    up = np.array([0.0, 0.0, 1.0])
+
+    def inside(p):
+        q = (p - cam.C) @ cam.R
+        u = F * q[:, 0] / q[:, 2] + (W - 1) / 2
+        v = F * q[:, 1] / q[:, 2] + (H - 1) / 2
+        return (q[:, 2] > 0) & (u >= -0.5) & (u <= W - 0.5) & (v >= -0.5) & (v <= H - 0.5)
+
+    kinds = set()
+    for top, d in zip(tops, got):
+        col = (top + rim)[None, :, :] - steps[:, None, None] * up          # (steps, rim, 3)
+        ok = inside(col.reshape(-1, 3)).reshape(len(steps), -1).all(axis=1)
+        brute = steps[np.argmin(ok)] if not ok.all() else np.inf
+        if brute == 0.0:
+            assert d == 0.0
+            kinds.add("top out")
+        elif np.isinf(brute):
+            assert d > 39.0
+            kinds.add("never leaves")
+        else:
+            # the circumscribed 16-gon errs on the side of leaving early
+            assert brute - 0.3 <= d <= brute + 0.01
+            kinds.add("leaves")
+    assert {"top out", "leaves"} <= kinds
+
+
+def test_a_column_leaving_the_view_is_observed_no_deeper():
+    """Rays cross every slice of the columns (observed_depth 40 m), but the
+    part of a column outside the view cannot have been seen: through the
+    engine, columns that leave the view above the ground are unverified with
+    the depth where they leave; those wholly in view stay safe. (A camera
+    20 m above the line looking straight down: a column whose top is in view
+    stays in view, the others are out from the top.)"""
+    cam = Camera(standoff_m=0.0, pitch_deg=90.0, height_m=COND_Z + 20.0)
+    ends, labels = cam.cast([])
+    cond = conductor()
+    view_depth = cam.view().column_depth_m(cond, 0.5)
+    assert (view_depth == 0).sum() > 10 and (view_depth >= COND_Z).sum() > 5
+    res = Engine(_Corridor(), RS).process(1, cond, ends, labels, observed_depth_m=np.full(len(cond), 40.0),
+                                          ground_view=cam.view(), ray_ends_world=ends, ray_labels=labels)
+    j = res.judgement
+    leaves = view_depth < COND_Z - 0.1
+    has = np.isfinite(j.clearance_m)
+    assert has[~leaves].all()
+    assert np.all(j.status[~leaves & has] == records.SAFE)
+    assert not np.any(j.status[leaves] == records.SAFE)
+    np.testing.assert_allclose(j.observed_depth_m[leaves], view_depth[leaves])
+    plain = judge_frame(1, cond, ends, labels, RS, observed_depth_m=np.full(len(cond), 40.0))
+    assert np.all(plain.status[has] == records.SAFE)          # without the view: all safe
+
+
+def test_rejudge_keeps_the_view_cap(tmp_path):
+    """The capped depth is what is stored, so a re-judge with the same rules
+    (which re-decides from the stored depth) calls no such column safe."""
+    from clearance_engine.rejudge import rejudge
+
+    cam = Camera(standoff_m=0.0, pitch_deg=90.0, height_m=COND_Z + 20.0)
+    ends, labels = cam.cast([])
+    cond = conductor()
+    manifest = RunManifest.for_ruleset(RS, plugins=(), corridor_line_id="L", corridor_path="-",
+                                       corridor_sha256="0" * 64, local_crs="EPSG:32633",
+                                       software_version="test")
+    with FindingsStore(tmp_path / "f.db") as store:
+        run = store.open_run(manifest)
+        res = Engine(_Corridor(), RS, store=store, run_id=run).process(
+            1, cond, ends, labels, observed_depth_m=np.full(len(cond), 40.0),
+            ground_view=cam.view(), ray_ends_world=ends, ray_labels=labels)
+        counts = dict(zip(*np.unique(res.judgement.status, return_counts=True)))
+        assert counts.get(records.SAFE, 0) > 5 and counts.get(records.UNVERIFIED, 0) > 10
+        again = rejudge(store, RS, area="non_residential")
+        assert again.counts.get(records.SAFE, 0) == counts[records.SAFE]
+        assert again.transitions.get((records.UNVERIFIED, records.SAFE), 0) == 0
+
+
 def test_view_needs_a_finite_pyramid():
     with pytest.raises(ClearanceError):
         GroundView(np.zeros(3), np.array([[0.0, 0.0, 1.0], [np.nan, 0, 0], [1.0, 0, 0]]), 1e-3)
