@@ -94,6 +94,12 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
 
     meas = store.measurements(judgement_set)
     ev = FlightEvaluation(measurements=len(meas))
+    radius = _support_radius(store, runs[0]["id"])
+    support, support_class = _support_truth(flight_dir, gt, radius)
+    if support is not None:
+        ev.support_radius_m = radius
+        if ruleset is not None:
+            ev.false_safe_support = 0          # counted below; none without measurements
     if meas:
         pts = np.array([[m["x"], m["y"], m["z"]] for m in meas], dtype=np.float64)
         clear = np.array([m["clearance_m"] for m in meas], dtype=np.float64)
@@ -103,10 +109,6 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
         ev.on_true_conductor_pct = 100.0 * float(on.mean())
         ok = np.isfinite(clear) & on
         ev.with_clearance = int(np.isfinite(clear).sum())
-        radius = _support_radius(store, runs[0]["id"])
-        support, support_class = _support_truth(flight_dir, gt, radius)
-        if support is not None:
-            ev.support_radius_m = radius
         if ok.any():
             # The surface directly below has edges (a crown's outline, an
             # eave): a blend of the rows either side of one is a height

@@ -176,6 +176,11 @@ def test_eval_flight_scores_the_judges_measurand_when_support_truth_exists(repo_
         assert ev.clearance_mae_m > 0.5                    # the rim rows, against the plumb truth
         assert ev.clearance_bias_m < 0.0
         assert ev.false_safe == 0 and ev.false_safe_support == 0     # nothing judged safe
+    with FindingsStore(tmp_path / "empty.db") as store:        # a run that measured nothing
+        store.open_run(manifest)
+        ev = evaluate_flight(flight, store, rs)
+        assert ev.measurements == 0 and ev.support_radius_m == 0.5
+        assert ev.false_safe_support == 0                          # none, not "no support.csv"
     # Judged safe everywhere, after the surface within 0.5 m of one flat row is
     # made a tree 1 m below the conductor: a false safe by the measurand only.
     support_path = flight / "groundtruth" / "support.csv"
