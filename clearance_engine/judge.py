@@ -656,10 +656,10 @@ def _rim_support(cells: _CellIndex, px, py, pz, top, cix, ciy, x0, y0, cs, ny, r
     # Outer samples: above the top, not above the conductor, in the ring
     # r < d <= r + reach; only cells meeting the ring are searched.
     offs = np.arange(-reach_r, reach_r + 1)
-    near2, far2 = _near_far2(px, x0 + (cix[:, None] + offs[None, :]) * cs, cs)
-    ny2, fy2 = _near_far2(py, y0 + (ciy[:, None] + offs[None, :]) * cs, cs)
-    near2 = near2[:, :, None] + ny2[:, None, :]
-    far2 = far2[:, :, None] + fy2[:, None, :]
+    near_x2, far_x2 = _near_far2(px, x0 + (cix[:, None] + offs[None, :]) * cs, cs)
+    near_y2, far_y2 = _near_far2(py, y0 + (ciy[:, None] + offs[None, :]) * cs, cs)
+    near2 = near_x2[:, :, None] + near_y2[:, None, :]           # (n, side, side)
+    far2 = far_x2[:, :, None] + far_y2[:, None, :]
     qc, ox, oy = np.nonzero((near2 <= (r + reach) ** 2) & (far2 > r * r))
     qkey = (cix[qc] + offs[ox]) * ny + (ciy[qc] + offs[oy])
     qs, j = _take_highest(cells.end_below(qkey, top[qc]), cells.end_below(qkey, pz[qc]), _RIM_PER_CELL)
