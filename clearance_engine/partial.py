@@ -101,16 +101,21 @@ class GroundView:
         corners = np.asarray(rect_to_world(rect), dtype=np.float64)
         return cls.from_corner_points(camera_world, corners, 1.0 / float(focal_px))
 
+    def _run_in_view(self, points: np.ndarray, direction: np.ndarray) -> np.ndarray:
+        """(...,) how far each point (..., 3) can move along the unit
+        ``direction`` and stay in view: per bounding plane the test
+        n . (X + t u - C) >= 0 is linear in t (inf where it never leaves; 0
+        for a point outside the view)."""
+        g = (points - self.camera_world) @ self.normals_world.T      # (..., K) >= 0 inside
+        nu = self.normals_world @ direction                          # (K,)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(nu < 0, g / -nu, np.inf)                    # where each plane is crossed
+        return np.where((g < 0).any(axis=-1), 0.0, np.maximum(t.min(axis=-1), 0.0))
+
     def headroom_m(self, points_world) -> np.ndarray:
         """(M,) float64: length of the vertical above each point that stays in
         view (inf where it never leaves; 0 for a point outside the view)."""
-        p = check_shape(points_world, ["M", 3], "points_world")
-        g = (p - self.camera_world) @ self.normals_world.T          # (M, K) >= 0 inside
-        up = self.normals_world @ _UP                                # (K,)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            s = np.where(up < 0, g / -up, np.inf)                   # where each plane is crossed
-        head = s.min(axis=1)
-        return np.where((g < 0).any(axis=1), 0.0, np.maximum(head, 0.0))
+        return self._run_in_view(check_shape(points_world, ["M", 3], "points_world"), _UP)
 
     def column_depth_m(self, points_world, radius_m: float, sides: int = 16) -> np.ndarray:
         """(M,) float64: how far below each point the vertical column of plan
@@ -119,19 +124,12 @@ class GroundView:
 
         The column is convex and so is the view, so it is in view down to d
         when both its rims are; the rim is taken as the ``sides``-gon that
-        circumscribes the circle. Per rim vertex and bounding plane the
-        in-view test is linear in d (n . (X - C) - d n_z >= 0)."""
+        circumscribes the circle, each vertex run down the vertical."""
         p = check_shape(points_world, ["M", 3], "points_world")
         a = np.linspace(0.0, 2.0 * np.pi, int(sides), endpoint=False)
         reach = float(radius_m) / math.cos(math.pi / int(sides))
         rim = np.stack([reach * np.cos(a), reach * np.sin(a), np.zeros_like(a)], axis=1)
-        top = (p[:, None, :] + rim[None, :, :]) - self.camera_world                  # (M, S, 3)
-        g = top @ self.normals_world.T                                                 # (M, S, K)
-        nz = self.normals_world @ _UP                                                  # (K,)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            d = np.where(nz > 0, g / nz, np.inf)          # where going down crosses the plane
-        depth = d.min(axis=(1, 2))
-        return np.where((g < 0).any(axis=(1, 2)), 0.0, np.maximum(depth, 0.0))
+        return self._run_in_view(p[:, None, :] + rim[None, :, :], -_UP).min(axis=1)
 
     def edge_px(self, points_world) -> np.ndarray:
         """(M,) float64: angle, in pixels, between the ray to each point and

@@ -191,16 +191,26 @@ def test_column_depth_matches_stepping_down_the_column(roll_deg, pitch_deg):
     assert {"top out", "leaves"} <= kinds
 
 
+def _overhead():
+    """A camera 20 m above the line looking straight down, its flat-ground
+    rays and the conductor: a column whose top is in view stays in view, the
+    others are out from the top."""
+    cam = Camera(standoff_m=0.0, pitch_deg=90.0, height_m=COND_Z + 20.0)
+    ends, labels = cam.cast([])
+    return cam, ends, labels, conductor()
+
+
+def _manifest() -> RunManifest:
+    return RunManifest.for_ruleset(RS, plugins=(), corridor_line_id="L", corridor_path="-",
+                                   corridor_sha256="0" * 64, local_crs="EPSG:32633", software_version="test")
+
+
 def test_a_column_leaving_the_view_is_observed_no_deeper():
     """Rays cross every slice of the columns (observed_depth 40 m), but the
     part of a column outside the view cannot have been seen: through the
     engine, columns that leave the view above the ground are unverified with
-    the depth where they leave; those wholly in view stay safe. (A camera
-    20 m above the line looking straight down: a column whose top is in view
-    stays in view, the others are out from the top.)"""
-    cam = Camera(standoff_m=0.0, pitch_deg=90.0, height_m=COND_Z + 20.0)
-    ends, labels = cam.cast([])
-    cond = conductor()
+    the depth where they leave; those wholly in view stay safe."""
+    cam, ends, labels, cond = _overhead()
     view_depth = cam.view().column_depth_m(cond, 0.5)
     assert (view_depth == 0).sum() > 10 and (view_depth >= COND_Z).sum() > 5
     res = Engine(_Corridor(), RS).process(1, cond, ends, labels, observed_depth_m=np.full(len(cond), 40.0),
@@ -221,12 +231,8 @@ def test_rejudge_keeps_the_view_cap(tmp_path):
     (which re-decides from the stored depth) calls no such column safe."""
     from clearance_engine.rejudge import rejudge
 
-    cam = Camera(standoff_m=0.0, pitch_deg=90.0, height_m=COND_Z + 20.0)
-    ends, labels = cam.cast([])
-    cond = conductor()
-    manifest = RunManifest.for_ruleset(RS, plugins=(), corridor_line_id="L", corridor_path="-",
-                                       corridor_sha256="0" * 64, local_crs="EPSG:32633",
-                                       software_version="test")
+    cam, ends, labels, cond = _overhead()
+    manifest = _manifest()
     with FindingsStore(tmp_path / "f.db") as store:
         run = store.open_run(manifest)
         res = Engine(_Corridor(), RS, store=store, run_id=run).process(
@@ -395,9 +401,7 @@ def test_partial_evidence_stays_apart_from_a_measured_violation():
 
 
 def test_store_and_geojson_carry_the_suspected_violation(tmp_path):
-    manifest = RunManifest.for_ruleset(RS, plugins=(), corridor_line_id="L", corridor_path="-",
-                                       corridor_sha256="0" * 64, local_crs="EPSG:32633",
-                                       software_version="test")
+    manifest = _manifest()
     with FindingsStore(tmp_path / "f.db") as store:
         run = store.open_run(manifest)
         engine = Engine(_Corridor(), RS, store=store, run_id=run,
