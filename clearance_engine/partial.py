@@ -117,6 +117,12 @@ class GroundView:
         view (inf where it never leaves; 0 for a point outside the view)."""
         return self._run_in_view(check_shape(points_world, ["M", 3], "points_world"), _UP)
 
+    def vertical_in_view(self, points_world, reach_m: float) -> np.ndarray:
+        """(M,) bool: the vertical through each point is in view from
+        ``reach_m`` below the point to ``reach_m`` above it."""
+        p = check_shape(points_world, ["M", 3], "points_world")
+        return (self._run_in_view(p, _UP) >= reach_m) & (self._run_in_view(p, -_UP) >= reach_m)
+
     def column_depth_m(self, points_world, radius_m: float, sides: int = 16) -> np.ndarray:
         """(M,) float64: how far below each point the vertical column of plan
         radius ``radius_m`` stays wholly in view, from the point down (0

@@ -85,7 +85,16 @@ class PipelineConfig:
     session 8); ground_cell_trim: the share of a cell's points cut from
     either end of its height order before averaging, 0.25 (the
     interquartile mean: MAE@r village s18 0.164 -> 0.137 m, riverhill s8
-    0.144 -> 0.122 m; RESULTS, session 8); profile_centre_px /
+    0.144 -> 0.122 m; RESULTS, session 8); ground_edge_reach_m: a cell
+    measures only where the vertical through it is in the ground camera's
+    view from this far below it to this far above (else it goes to the
+    judge as unmeasured): a ray lands where its noisy depth puts it, so a
+    cell collects rays from both sides of its vertical, and by the view's
+    edge one side is missing and the cell leans (riverhill s33, feet at the
+    image's bottom edge: the rays there are unbiased by their true
+    position, +0.14..+0.35 m by where they landed); 1.0 m is about the 95th
+    percentile of a ray end's height error on the rendered flights
+    (0.71-0.89 m on six of eight; RESULTS, session 10); profile_centre_px /
     profile_surround_px: the sigmas of cross_profile's difference of
     Gaussians; line_mask_margin_px: detected
     conductor pixels of the ground pair, widened by this, are not matched as
@@ -130,6 +139,7 @@ class PipelineConfig:
     ground_cell_m: float = 0.25
     ground_cell_min_points: int = 6
     ground_cell_trim: float = 0.25
+    ground_edge_reach_m: float = 1.0
     profile_centre_px: float = PROFILE_CENTRE_PX
     profile_surround_px: float = PROFILE_SURROUND_PX
     line_mask_margin_px: int = 6
@@ -369,10 +379,15 @@ class Pipeline:
         ends, end_labels = rays[measures], g_cls[ok][measures].astype(np.int64)
         ground, labels, sparse = reduce_cells(ends, end_labels, cfg.ground_cell_m, cfg.ground_cell_min_points,
                                               trim=cfg.ground_cell_trim)
+        camera = self.rect_to_world(k, pose, np.zeros((1, 3)))[0]
+        view = self.ground_view(k, pose, lr.shape[:2], camera)
+        # A cell collects the rays whose noisy depth puts them over it; by
+        # the view's edge the rays from beyond are missing, so its height leans.
+        inner = view.vertical_in_view(ground, cfg.ground_edge_reach_m)
+        ground, labels, edge_cells = ground[inner], labels[inner], ground[~inner]
         t["ground_3d"] += time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        camera = self.rect_to_world(k, pose, np.zeros((1, 3)))[0]
         # Every matched ray proves free space up to its end.
         obs = observe_columns(cond, camera, rays, cfg.column) if len(cond) else None
         t["observability"] += time.perf_counter() - t0
@@ -383,9 +398,9 @@ class Pipeline:
             observed_depth_m=obs.depth_m if obs is not None else np.zeros(0),
             column_reaches_surface=obs.reaches_surface if obs is not None else np.zeros(0, bool),
             camera_world=camera, timings_s=t, lines_seen=lines_seen, guidance_points_world=guide,
-            ground_view=self.ground_view(k, pose, lr.shape[:2], camera),
+            ground_view=view,
             ray_ends_world=ends, ray_labels=end_labels,
-            unmeasured_points_world=np.vstack([rays[~measures], sparse]),
+            unmeasured_points_world=np.vstack([rays[~measures], sparse, edge_cells]),
             free_depth_m=obs.free_depth_m if obs is not None else np.zeros(0))
 
     def _ground(self, k, left, right, classes, roi):

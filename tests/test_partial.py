@@ -167,16 +167,10 @@ def test_column_depth_matches_stepping_down_the_column(roll_deg, pitch_deg):
     steps = np.arange(0.0, 40.0, 0.01)
     up = np.array([0.0, 0.0, 1.0])
 
-    def inside(p):
-        q = (p - cam.C) @ cam.R
-        u = F * q[:, 0] / q[:, 2] + (W - 1) / 2
-        v = F * q[:, 1] / q[:, 2] + (H - 1) / 2
-        return (q[:, 2] > 0) & (u >= -0.5) & (u <= W - 0.5) & (v >= -0.5) & (v <= H - 0.5)
-
     kinds = set()
     for top, d in zip(tops, got):
         col = (top + rim)[None, :, :] - steps[:, None, None] * up          # (steps, rim, 3)
-        ok = inside(col.reshape(-1, 3)).reshape(len(steps), -1).all(axis=1)
+        ok = _in_image(cam, col.reshape(-1, 3)).reshape(len(steps), -1).all(axis=1)
         brute = steps[np.argmin(ok)] if not ok.all() else np.inf
         if brute == 0.0:
             assert d == 0.0
@@ -189,6 +183,33 @@ def test_column_depth_matches_stepping_down_the_column(roll_deg, pitch_deg):
             assert brute - 0.3 <= d <= brute + 0.01
             kinds.add("leaves")
     assert {"top out", "leaves"} <= kinds
+
+
+def _in_image(cam: Camera, points) -> np.ndarray:
+    """(N,) bool: each world point projects inside cam's image (pixel edges)."""
+    q = (points - cam.C) @ cam.R
+    u = F * q[:, 0] / q[:, 2] + (W - 1) / 2
+    v = F * q[:, 1] / q[:, 2] + (H - 1) / 2
+    return (q[:, 2] > 0) & (u >= -0.5) & (u <= W - 0.5) & (v >= -0.5) & (v <= H - 0.5)
+
+
+@pytest.mark.parametrize("pitch_deg", [45.0, 60.0, 90.0])
+def test_vertical_in_view_matches_sampling_the_vertical(pitch_deg):
+    """The vertical through a point is in view from reach below to reach
+    above it exactly when every sample of that segment projects into the
+    image; points near every border, in and out."""
+    cam = Camera(pitch_deg=pitch_deg)
+    rng = np.random.default_rng(5)
+    uv = rng.uniform([-60, -60], [W + 60, H + 60], size=(400, 2))
+    depth = rng.uniform(20.0, 40.0, 400)
+    rays = np.column_stack([(uv[:, 0] - (W - 1) / 2) / F, (uv[:, 1] - (H - 1) / 2) / F, np.ones(400)])
+    points = cam.to_world(rays * depth[:, None])
+    got = cam.view().vertical_in_view(points, 1.0)
+    steps = np.linspace(-1.0, 1.0, 201)
+    seg = points[:, None, :] + steps[None, :, None] * np.array([0.0, 0.0, 1.0])
+    brute = _in_image(cam, seg.reshape(-1, 3)).reshape(len(points), -1).all(axis=1)
+    assert (got == brute).all()
+    assert got.sum() > 50 and (~got).sum() > 50          # both kinds present
 
 
 def _overhead():

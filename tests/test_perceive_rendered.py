@@ -48,18 +48,14 @@ def test_conductor_points_lie_on_the_true_conductors(perceived):
 def test_ramp_points_and_sparse_cells_are_seen_but_measure_no_height(perceived):
     """Every matched ray is either a measuring ray end (the seen-in-part
     evidence) or an unmeasured ramp point, never both; the judge's cells come
-    from cells holding enough measuring rays, and the median of every
-    sparser cell is handed over as unmeasured."""
+    from cells holding enough measuring rays whose vertical stays in view,
+    and the median of every sparser cell, and every full cell by the view's
+    edge, is handed over as unmeasured."""
     p, _ = perceived
     cfg = PipelineConfig()
     ends, unmeasured, cells = p.ray_ends_world, p.unmeasured_points_world, p.ground_points_world
     assert len(ends) > 1000 and len(cells) > 100
     assert len(ends) == len(p.ray_labels)
-    as_set = {tuple(r) for r in ends}
-    measuring = np.array([tuple(r) in as_set for r in unmeasured])
-    assert (~measuring).sum() > 100                 # ramp points
-    sparse = unmeasured[measuring]
-    assert len(sparse) > 10
     cell_of = np.floor(ends[:, :2] / cfg.ground_cell_m).astype(np.int64)
     keys, counts = np.unique(cell_of, axis=0, return_counts=True)
     count = {tuple(k): c for k, c in zip(keys.tolist(), counts.tolist())}
@@ -77,4 +73,15 @@ def test_ramp_points_and_sparse_cells_are_seen_but_measure_no_height(perceived):
     ranges = np.array([z_of[tuple(k)] for k in np.floor(cells[:, :2] / cfg.ground_cell_m).astype(np.int64).tolist()])
     assert ((cells[:, 2] >= ranges[:, 0] - 1e-9) & (cells[:, 2] <= ranges[:, 1] + 1e-9)).all()
     assert (rays_in_cell(cells) >= cfg.ground_cell_min_points).all()
-    assert (rays_in_cell(sparse) < cfg.ground_cell_min_points).all()
+    reach = cfg.ground_edge_reach_m
+    assert p.ground_view.vertical_in_view(cells, reach).all()
+
+    # unmeasured: ramp points (not at a measuring ray's end), the median ray
+    # of each sparser cell, and the full cells by the view's edge
+    at_end = np.array([tuple(r[:2]) in plan_set for r in unmeasured])
+    assert (~at_end).sum() > 100
+    full = rays_in_cell(unmeasured[at_end]) >= cfg.ground_cell_min_points
+    sparse, edge = unmeasured[at_end][~full], unmeasured[at_end][full]
+    as_set = {tuple(r) for r in ends}
+    assert len(sparse) > 10 and all(tuple(r) in as_set for r in sparse)
+    assert len(edge) > 0 and not p.ground_view.vertical_in_view(edge, reach).any()
