@@ -215,7 +215,12 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
                             outside the view was observed, whatever rays
                             crossed the rest of the disk: the observed depth
                             is capped by it, after the surface match (None:
-                            no cap).
+                            no cap). Where the disk leaves the view above
+                            the measured surface, the highest surface in it
+                            was not measured, only the highest seen part: a
+                            clearance that breaks its rule stands (the truth
+                            is closer still), any other becomes NaN, as for
+                            unmeasured points.
     Returns a records.FrameJudgement with every array of length N.
     """
     cond = check_shape(conductor_points_world, ["N", 3], "conductor_points_world")
@@ -278,9 +283,14 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
                 mar_tab[c, a] = rule.warning_margin_m
     cls_row = np.where(cls >= 0, cls, n_cls)      # row n_cls: no class -> NaN
     threshold = thr_tab[cls_row, area_idx]
-    if hidden.any():
+    withheld = hidden
+    if view is not None:
         with np.errstate(invalid="ignore"):
-            drop = hidden & ~(clearance < threshold)
+            # the support disk leaves the view above the surface: part of it was not seen
+            withheld = hidden | (view < clearance)
+    if withheld.any():
+        with np.errstate(invalid="ignore"):
+            drop = withheld & ~(clearance < threshold)
         ground_alt = np.where(drop, np.nan, ground_alt)
         clearance = np.where(drop, np.nan, clearance)
         depth = np.where(drop, seen_depth, depth)      # not raised to a surface no longer judged

@@ -91,10 +91,11 @@ class PipelineConfig:
     judge as unmeasured): a ray lands where its noisy depth puts it, so a
     cell collects rays from both sides of its vertical, and by the view's
     edge one side is missing and the cell leans (riverhill s33, feet at the
-    image's bottom edge: the rays there are unbiased by their true
-    position, +0.14..+0.35 m by where they landed); 1.0 m is about the 95th
-    percentile of a ray end's height error on the rendered flights
-    (0.71-0.89 m on six of eight; RESULTS, session 10); profile_centre_px /
+    image's bottom edge: the rays under its conductors read +0.14..+0.35 m
+    by where they landed, 0.07-0.22 m more than by where they truly hit);
+    1.0 m is about the 95th percentile of a ray end's height error on the
+    rendered flights (0.71-0.89 m on five of eight; RESULTS, session 10);
+    profile_centre_px /
     profile_surround_px: the sigmas of cross_profile's difference of
     Gaussians; line_mask_margin_px: detected
     conductor pixels of the ground pair, widened by this, are not matched as

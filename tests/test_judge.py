@@ -610,10 +610,12 @@ def test_an_unmeasured_edge_above_the_measured_top_withholds_the_clearance():
         JudgeParams(hidden_edge_m=-1.0)
 
 
-def test_view_depth_caps_the_observed_depth_after_the_surface_match():
+def test_view_depth_caps_the_observed_depth_and_withholds_a_partly_seen_clearance():
     """A column seen by rays down to its surface (12 m) but leaving the ground
     camera's view at 5 m below the conductor is observed to 5 m only:
-    unverified, with that depth exported. A violation needs no depth; a NaN
+    unverified, with that depth exported, and without a clearance, since the
+    part of the disk outside the view may stand higher than what was seen. A
+    violation stands (the truth is closer still) and needs no depth; a NaN
     view depth caps nothing."""
     g, lab = flat_ground(10.0, OTHER)
     base = dict(column_reaches_surface=np.array([True]), area="non_residential")
@@ -621,12 +623,15 @@ def test_view_depth_caps_the_observed_depth_after_the_surface_match():
     assert j.status[0] == "safe" and j.observed_depth_m[0] == pytest.approx(12.0)
     j = judge_one(22.0, g, lab, 11.9, view_depth_m=np.array([5.0]), **base)
     assert j.status[0] == "unverified" and j.observed_depth_m[0] == pytest.approx(5.0)
+    assert np.isnan(j.clearance_m[0]) and np.isnan(j.ground_alt_m[0]) and j.ground_class[0] is None
+    j = judge_one(22.0, g, lab, 11.9, view_depth_m=np.array([12.5]), **base)     # in view to the surface
+    assert j.status[0] == "safe" and j.clearance_m[0] == pytest.approx(12.0)
     j = judge_one(22.0, g, lab, 11.9, view_depth_m=np.array([np.inf]), **base)
     assert j.status[0] == "safe"
     j = judge_one(22.0, g, lab, 11.9, view_depth_m=np.array([np.nan]), **base)
-    assert j.status[0] == "safe"
+    assert j.status[0] == "safe" and j.clearance_m[0] == pytest.approx(12.0)
     j = judge_one(15.0, g, lab, 4.9, view_depth_m=np.array([0.0]), **base)     # 5 m < 6.5 m
-    assert j.status[0] == "violation"
+    assert j.status[0] == "violation" and j.clearance_m[0] == pytest.approx(5.0)
     with pytest.raises(ShapeError, match="view_depth_m"):
         judge_one(22.0, g, lab, 11.9, view_depth_m=np.array([1.0, 2.0]))
 

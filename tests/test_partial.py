@@ -86,9 +86,10 @@ def conductor(x=np.arange(-15.0, 15.01, 0.5)):
     return O + np.column_stack([x, np.zeros_like(x), np.full_like(x, COND_Z)])
 
 
-def judge(ts, cond, ends, labels):
+def judge(ts, cond, ends, labels, view_depth_m=None):
     return judge_frame(ts, cond, ends, labels, RS, span_id=np.full(len(cond), "S1", dtype=object),
-                       chainage_m=cond[:, 0] - O[0] + 50.0, observed_depth_m=np.zeros(len(cond)))
+                       chainage_m=cond[:, 0] - O[0] + 50.0, observed_depth_m=np.zeros(len(cond)),
+                       view_depth_m=view_depth_m)
 
 
 def partial(box, cam=None, params=PartialParams()):
@@ -368,7 +369,8 @@ def _fly(engine, boxes, n_frames=4):
         cond = conductor()
         res = engine.process(1000 + i, cond, ends, labels, observed_depth_m=np.zeros(len(cond)),
                              ground_view=cam.view(), ray_ends_world=ends, ray_labels=labels)
-        results.append((res, judge(1000 + i, cond, ends, labels)))      # the judge alone
+        # the judge alone, with the same view
+        results.append((res, judge(1000 + i, cond, ends, labels, cam.view().column_depth_m(cond, 0.5))))
     return results
 
 
