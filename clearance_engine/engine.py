@@ -48,7 +48,8 @@ class Engine:
     def process(self, frame_ts: int, conductor_points_world, ground_points_world, ground_labels,
                 observed_depth_m=None, conductor_id=None,
                 column_reaches_surface=None, ground_view=None, ray_ends_world=None,
-                ray_labels=None, unmeasured_points_world=None, free_depth_m=None) -> FrameResult:
+                ray_labels=None, unmeasured_points_world=None, free_depth_m=None,
+                leaning_points_world=None, leaning_labels=None) -> FrameResult:
         """Judge one frame set, update the tracks, commit it, call observers.
 
         conductor_points_world: (N, 3) float64, world frame.
@@ -69,6 +70,8 @@ class Engine:
                                 measuring a height, see judge.judge_frame.
         free_depth_m:           (N,) float64 or None, the column depth seen over
                                 its whole disk, see judge.judge_frame.
+        leaning_points_world / leaning_labels: (L, 3) / (L,) or None, measured
+                                points whose height may lean, see judge.judge_frame.
         """
         cond = check_shape(conductor_points_world, ["N", 3], "conductor_points_world")
         where = self.corridor.locate(cond)
@@ -83,7 +86,8 @@ class Engine:
             area=self.corridor.area_of(where.span_id), params=self.judge_params,
             column_reaches_surface=column_reaches_surface,
             unmeasured_points_world=unmeasured_points_world, free_depth_m=free_depth_m,
-            view_depth_m=view_depth,
+            view_depth_m=view_depth, leaning_points_world=leaning_points_world,
+            leaning_labels=leaning_labels,
         )
         partial = []
         if ground_view is not None:

@@ -176,7 +176,8 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
                 ruleset: RuleSet, *, observed_depth_m=None, conductor_id=None, span_id=None,
                 chainage_m=None, area=None, class_names=records.GROUND_CLASSES,
                 column_reaches_surface=None, unmeasured_points_world=None, free_depth_m=None,
-                view_depth_m=None, params: JudgeParams = JudgeParams()) -> records.FrameJudgement:
+                view_depth_m=None, leaning_points_world=None, leaning_labels=None,
+                params: JudgeParams = JudgeParams()) -> records.FrameJudgement:
     """Judge every conductor point of one frame set against ``ruleset``.
 
     frame_ts:               int, ns, timestamp of the triggering upper-left frame.
@@ -221,6 +222,15 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
                             clearance that breaks its rule stands (the truth
                             is closer still), any other becomes NaN, as for
                             unmeasured points.
+    leaning_points_world / leaning_labels: (L, 3) float64 / (L,) int, or
+                            None: measured surface points whose height may
+                            lean by a few tenths of a metre (ground cells by
+                            the view's edge). They set no clearance and
+                            make no column safe; pass them also as
+                            unmeasured points. Where the top with them
+                            breaks its rule and the measured top does not,
+                            the violation stands, with their clearance (what
+                            the judge gave before they were set apart).
     Returns a records.FrameJudgement with every array of length N.
     """
     cond = check_shape(conductor_points_world, ["N", 3], "conductor_points_world")
@@ -249,6 +259,13 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
         check_same_length("conductor_points_world", cond, "view_depth_m", view)
 
     ground_alt, cls = ground_below(cond, ground, labels, params)
+    lean_alt = None
+    if leaning_points_world is not None:
+        lean = check_shape(leaning_points_world, ["L", 3], "leaning_points_world")
+        lean_labels = _check_labels(leaning_labels, lean, class_names)
+        if len(lean):
+            lean_alt, lean_cls = ground_below(cond, np.vstack([ground, lean]),
+                                              np.concatenate([labels, lean_labels]), params)
     hidden = np.zeros(n, dtype=bool)
     if unmeasured_points_world is not None:
         edges = check_shape(unmeasured_points_world, ["K", 3], "unmeasured_points_world")
@@ -295,6 +312,15 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
         clearance = np.where(drop, np.nan, clearance)
         depth = np.where(drop, seen_depth, depth)      # not raised to a surface no longer judged
         cls_row = np.where(drop, n_cls, cls_row)
+        threshold = thr_tab[cls_row, area_idx]
+    if lean_alt is not None:
+        lean_row = np.where(lean_cls >= 0, lean_cls, n_cls)
+        lean_clear = cond[:, 2] - lean_alt
+        with np.errstate(invalid="ignore"):
+            stands = (lean_clear < thr_tab[lean_row, area_idx]) & ~(clearance < threshold)
+        ground_alt = np.where(stands, lean_alt, ground_alt)
+        clearance = np.where(stands, lean_clear, clearance)
+        cls_row = np.where(stands, lean_row, cls_row)
         threshold = thr_tab[cls_row, area_idx]
     margin = mar_tab[cls_row, area_idx]
     maxv = maxv_tab[area_idx]

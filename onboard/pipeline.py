@@ -179,6 +179,10 @@ class Perceived:
     ramp, then the medians of cells too sparse to measure (seen, not
     measuring a height; judge.judge_frame), or None.
     free_depth_m: (N,) the column depth seen over its whole disk, or None.
+    leaning_points_world (L, 3) / leaning_labels (L,): the cells by the
+    view's edge (PipelineConfig.ground_edge_reach_m), also among the
+    unmeasured points: their heights lean, so they only keep a violation
+    (judge.judge_frame), or None.
     """
 
     frame_ts: int
@@ -197,6 +201,8 @@ class Perceived:
     guidance_points_world: np.ndarray | None = None
     unmeasured_points_world: np.ndarray | None = None
     free_depth_m: np.ndarray | None = None
+    leaning_points_world: np.ndarray | None = None
+    leaning_labels: np.ndarray | None = None
 
 
 class Pipeline:
@@ -385,7 +391,7 @@ class Pipeline:
         # A cell collects the rays whose noisy depth puts them over it; by
         # the view's edge the rays from beyond are missing, so its height leans.
         inner = view.vertical_in_view(ground, cfg.ground_edge_reach_m)
-        ground, labels, edge_cells = ground[inner], labels[inner], ground[~inner]
+        ground, labels, edge_cells, edge_labels = ground[inner], labels[inner], ground[~inner], labels[~inner]
         t["ground_3d"] += time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -402,7 +408,8 @@ class Pipeline:
             ground_view=view,
             ray_ends_world=ends, ray_labels=end_labels,
             unmeasured_points_world=np.vstack([rays[~measures], sparse, edge_cells]),
-            free_depth_m=obs.free_depth_m if obs is not None else np.zeros(0))
+            free_depth_m=obs.free_depth_m if obs is not None else np.zeros(0),
+            leaning_points_world=edge_cells, leaning_labels=edge_labels)
 
     def _ground(self, k, left, right, classes, roi):
         """Ground points (rectified camera frame) and classes, matched at ground_scale."""

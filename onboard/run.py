@@ -501,7 +501,8 @@ def _process(fs, t_read, pipeline, engine, summary, stage_times, totals, lines, 
             column_reaches_surface=perceived.column_reaches_surface,
             ground_view=perceived.ground_view, ray_ends_world=perceived.ray_ends_world,
             ray_labels=perceived.ray_labels, unmeasured_points_world=perceived.unmeasured_points_world,
-            free_depth_m=perceived.free_depth_m)
+            free_depth_m=perceived.free_depth_m, leaning_points_world=perceived.leaning_points_world,
+            leaning_labels=perceived.leaning_labels)
         perceived.timings_s["judge"] = time.perf_counter() - t0
         for s in STAGES:
             stage_times[s].append(perceived.timings_s.get(s, 0.0))

@@ -636,6 +636,31 @@ def test_view_depth_caps_the_observed_depth_and_withholds_a_partly_seen_clearanc
         judge_one(22.0, g, lab, 11.9, view_depth_m=np.array([1.0, 2.0]))
 
 
+def test_leaning_points_only_keep_a_violation():
+    """Leaning points (cells by the view's edge) are unmeasured, so a crown
+    top among them 3.4 m above the measured top withholds an ordinary
+    clearance; but where the top with them breaks its rule, the violation
+    stands with their clearance, and a violation of the measured top is
+    the measured one."""
+    rng = np.random.default_rng(6)
+    g, lab = flat_ground(10.0, OTHER)
+    crown, crown_lab = disk_points(0.3, 0.0, 13.4, 0.1, 4, rng, TREE)
+    kw = dict(unmeasured_points_world=crown, leaning_points_world=crown, leaning_labels=crown_lab)
+    # the rays end on the crown: observed down to it (6.6 m), which clears its 3.5 m
+    ok = judge_one(20.0, g, lab, 6.6, **kw)
+    assert np.isnan(ok.clearance_m[0]) and ok.status[0] == records.UNVERIFIED
+    close = judge_one(16.8, g, lab, 20.0, **kw)           # 6.8 m clears 6.5 m; 3.4 m over the crown does not
+    assert close.clearance_m[0] == pytest.approx(3.4) and close.status[0] == records.VIOLATION
+    assert close.ground_class[0] == "tree" and close.threshold_m[0] == pytest.approx(3.5)
+    low = judge_one(16.0, g, lab, 20.0, **kw)             # 6.0 m over the ground already breaks 6.5 m
+    assert low.clearance_m[0] == pytest.approx(6.0) and low.ground_class[0] == "other"
+    assert low.status[0] == records.VIOLATION
+    plain = judge_one(16.8, g, lab, 20.0, unmeasured_points_world=crown)   # without them: withheld
+    assert np.isnan(plain.clearance_m[0])
+    with pytest.raises(ShapeError, match="leaning_points_world"):
+        judge_one(16.8, g, lab, 20.0, leaning_points_world=np.zeros((2, 2)), leaning_labels=np.zeros(2, int))
+
+
 def test_free_space_alone_must_be_seen_over_the_whole_disk():
     g, lab = flat_ground(10.0, OTHER)
     cond = np.array([[0.0, 0.0, 30.0], [50.0, 50.0, 30.0]])     # over ground / over nothing measured
