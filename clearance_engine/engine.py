@@ -62,8 +62,9 @@ class Engine:
                                 with it, obstacles seen only in part (top outside
                                 the view) beside the columns become suspected tracks,
                                 and each column counts as observed no deeper than
-                                it stays wholly in view (judge.judge_frame's
-                                view_depth_m).
+                                it stays wholly in view, nor gets a clearance
+                                unless in view down to its surface
+                                (judge.judge_frame's view_depth_m).
         ray_ends_world / ray_labels: (K, 3) / (K,) every matched ground point
                                 and its class (default: the ground points).
         unmeasured_points_world: (U, 3) or None, surface points seen but not
