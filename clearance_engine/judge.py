@@ -284,20 +284,8 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
             same = reached & surface & (np.abs(depth - clearance) <= params.surface_match_m)
         depth = np.where(same, np.maximum(depth, clearance), depth)
 
-    # Rule tables per (class, area): a handful of entries, looped over classes
-    # and areas, never over points.
     n_cls = len(class_names)
-    thr_tab = np.full((n_cls + 1, len(area_names)), np.nan)
-    mar_tab = np.full((n_cls + 1, len(area_names)), np.nan)
-    maxv_tab = np.full(len(area_names), np.nan)
-    for a, area_name in enumerate(area_names):
-        mv = ruleset.max_vertical_m(area_name)
-        maxv_tab[a] = np.nan if mv is None else float(mv)
-        for c, cname in enumerate(class_names):
-            rule = ruleset.rule_for(cname, "vertical", area_name)
-            if rule is not None:
-                thr_tab[c, a] = rule.min_distance_m
-                mar_tab[c, a] = rule.warning_margin_m
+    thr_tab, mar_tab, maxv_tab = _rule_tables(ruleset, class_names, area_names)
     cls_row = np.where(cls >= 0, cls, n_cls)      # row n_cls: no class -> NaN
     threshold = thr_tab[cls_row, area_idx]
     withheld = hidden
@@ -341,6 +329,26 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
         span_id=span_id, chainage_m=chainage, ground_alt_m=ground_alt,
         ground_class=names[cls_row], clearance_m=clearance, threshold_m=threshold,
         margin_m=margin, observed_depth_m=depth, status=status, rules_id=ruleset.id)
+
+
+def _rule_tables(ruleset: RuleSet, class_names, area_names) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vertical rules per (class, area), looked up once per frame, never per
+    point: threshold and margin (n_classes + 1, n_areas) float64, the last
+    row (no class) NaN, and the largest threshold plus margin per area
+    (n_areas,); NaN where no rule applies."""
+    n_cls = len(class_names)
+    thr_tab = np.full((n_cls + 1, len(area_names)), np.nan)
+    mar_tab = np.full((n_cls + 1, len(area_names)), np.nan)
+    maxv_tab = np.full(len(area_names), np.nan)
+    for a, area_name in enumerate(area_names):
+        mv = ruleset.max_vertical_m(area_name)
+        maxv_tab[a] = np.nan if mv is None else float(mv)
+        for c, cname in enumerate(class_names):
+            rule = ruleset.rule_for(cname, "vertical", area_name)
+            if rule is not None:
+                thr_tab[c, a] = rule.min_distance_m
+                mar_tab[c, a] = rule.warning_margin_m
+    return thr_tab, mar_tab, maxv_tab
 
 
 def decide_status(clearance_m, threshold_m, margin_m, observed_depth_m, max_vertical_m,
