@@ -263,9 +263,13 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
     if leaning_points_world is not None:
         lean = check_shape(leaning_points_world, ["L", 3], "leaning_points_world")
         lean_labels = _check_labels(leaning_labels, lean, class_names)
-        if len(lean):
-            lean_alt, lean_cls = ground_below(cond, np.vstack([ground, lean]),
-                                              np.concatenate([labels, lean_labels]), params)
+        # only points the leaning points can reach (support, rim, fill) are judged again
+        reach = max(params.fill_radius_m, params.support_radius_m + params.rim_reach_m)
+        near = np.flatnonzero(_near_in_plan(cond, lean, reach))
+        if len(near):
+            lean_alt, lean_cls = np.full(n, np.nan), np.full(n, -1, dtype=np.int64)
+            lean_alt[near], lean_cls[near] = ground_below(cond[near], np.vstack([ground, lean]),
+                                                          np.concatenate([labels, lean_labels]), params)
     hidden = np.zeros(n, dtype=bool)
     if unmeasured_points_world is not None:
         edges = check_shape(unmeasured_points_world, ["K", 3], "unmeasured_points_world")
@@ -329,6 +333,28 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
         span_id=span_id, chainage_m=chainage, ground_alt_m=ground_alt,
         ground_class=names[cls_row], clearance_m=clearance, threshold_m=threshold,
         margin_m=margin, observed_depth_m=depth, status=status, rules_id=ruleset.id)
+
+
+def _near_in_plan(points: np.ndarray, others: np.ndarray, radius_m: float) -> np.ndarray:
+    """(N,) bool: True for every point with one of ``others`` within
+    ``radius_m`` in plan, and perhaps some beyond (a grid of that cell size,
+    each point's 3 x 3 cells); False for NaN points."""
+    out = np.zeros(len(points), dtype=bool)
+    ok = np.isfinite(points[:, :2]).all(axis=1)
+    oo = others[np.isfinite(others[:, :2]).all(axis=1)]
+    if not ok.any() or not len(oo):
+        return out
+    ko = np.floor(oo[:, :2] / radius_m).astype(np.int64)
+    kp = np.floor(points[ok, :2] / radius_m).astype(np.int64)
+    lo = np.minimum(ko.min(axis=0), kp.min(axis=0)) - 1
+    span = int(max(ko[:, 1].max(), kp[:, 1].max()) - lo[1]) + 3
+    taken = np.unique((ko[:, 0] - lo[0]) * span + (ko[:, 1] - lo[1]))
+    hit = np.zeros(int(ok.sum()), dtype=bool)
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            hit |= np.isin((kp[:, 0] + dx - lo[0]) * span + (kp[:, 1] + dy - lo[1]), taken)
+    out[ok] = hit
+    return out
 
 
 def _rule_tables(ruleset: RuleSet, class_names, area_names) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

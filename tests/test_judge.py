@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ from hypothesis import strategies as st
 
 from clearance_engine import records
 from clearance_engine.errors import ClearanceError, CorridorError, ShapeError
-from clearance_engine.judge import JudgeParams, decide_status, ground_below, judge_frame
+from clearance_engine.judge import JudgeParams, _near_in_plan, decide_status, ground_below, judge_frame
 from clearance_engine.rules import ClassRule, RuleSet
 
 OTHER, TREE, BUILDING, ROAD, RIVER = range(5)
@@ -659,6 +660,21 @@ def test_leaning_points_only_keep_a_violation():
     assert np.isnan(plain.clearance_m[0])
     with pytest.raises(ShapeError, match="leaning_points_world"):
         judge_one(16.8, g, lab, 20.0, leaning_points_world=np.zeros((2, 2)), leaning_labels=np.zeros(2, int))
+
+
+def test_near_in_plan_finds_every_point_within_reach():
+    """The subset the leaning points are judged again for: every point with
+    one within the radius (plan), none beyond its 3 x 3 grid cells."""
+    rng = np.random.default_rng(8)
+    pts = np.column_stack([rng.uniform(-20, 20, (500, 2)), rng.uniform(0, 30, 500)])
+    pts[:5] = np.nan
+    others = np.column_stack([rng.uniform(-20, 20, (30, 2)), rng.uniform(0, 30, 30)])
+    got = _near_in_plan(pts, others, 1.25)
+    d = np.sqrt(((pts[:, None, :2] - others[None, :, :2]) ** 2).sum(-1)).min(axis=1)
+    assert got[d <= 1.25].all() and (d <= 1.25).sum() > 10
+    assert not got[d > 2 * math.sqrt(2) * 1.25].any()
+    assert not got[:5].any()
+    assert not _near_in_plan(pts, np.empty((0, 3)), 1.25).any()
 
 
 def test_free_space_alone_must_be_seen_over_the_whole_disk():
