@@ -227,10 +227,11 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
                             lean by a few tenths of a metre (ground cells by
                             the view's edge). They set no clearance and
                             make no column safe; pass them also as
-                            unmeasured points. Where the top with them
-                            breaks its rule and the measured top does not,
-                            the violation stands, with their clearance (what
-                            the judge gave before they were set apart).
+                            unmeasured points. Where the top with them is
+                            the higher and its clearance falls below its
+                            rule plus margin (a violation or a warning),
+                            that top stands, with their clearance (what the
+                            judge gave before they were set apart).
     Returns a records.FrameJudgement with every array of length N.
     """
     cond = check_shape(conductor_points_world, ["N", 3], "conductor_points_world")
@@ -282,11 +283,10 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
     surface = np.isfinite(ground_alt)
     clearance = np.where(surface, cond[:, 2] - ground_alt, np.nan)
     seen_depth = depth
+    reached = None
     if column_reaches_surface is not None:
         reached = check_shape(column_reaches_surface, ["N"], "column_reaches_surface", dtype=bool)
-        with np.errstate(invalid="ignore"):
-            same = reached & surface & (np.abs(depth - clearance) <= params.surface_match_m)
-        depth = np.where(same, np.maximum(depth, clearance), depth)
+    depth = _surface_match(seen_depth, clearance, reached, params)
 
     n_cls = len(class_names)
     thr_tab, mar_tab, maxv_tab = _rule_tables(ruleset, class_names, area_names)
@@ -309,9 +309,12 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
         lean_row = np.where(lean_cls >= 0, lean_cls, n_cls)
         lean_clear = cond[:, 2] - lean_alt
         with np.errstate(invalid="ignore"):
-            stands = (lean_clear < thr_tab[lean_row, area_idx]) & ~(clearance < threshold)
+            # the higher top stands where it gives a violation or a warning
+            alarm = thr_tab[lean_row, area_idx] + mar_tab[lean_row, area_idx]
+            stands = (lean_clear < alarm) & ~(clearance <= lean_clear)
         ground_alt = np.where(stands, lean_alt, ground_alt)
         clearance = np.where(stands, lean_clear, clearance)
+        depth = np.where(stands, _surface_match(seen_depth, lean_clear, reached, params), depth)
         cls_row = np.where(stands, lean_row, cls_row)
         threshold = thr_tab[cls_row, area_idx]
     margin = mar_tab[cls_row, area_idx]
@@ -333,6 +336,17 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
         span_id=span_id, chainage_m=chainage, ground_alt_m=ground_alt,
         ground_class=names[cls_row], clearance_m=clearance, threshold_m=threshold,
         margin_m=margin, observed_depth_m=depth, status=status, rules_id=ruleset.id)
+
+
+def _surface_match(depth: np.ndarray, clearance: np.ndarray, reached, params: JudgeParams) -> np.ndarray:
+    """The observed depth, raised to the surface where the column ended on
+    a surface hit within ``params.surface_match_m`` of it (the voxelized
+    depth is only resolved to a voxel); ``reached`` None: unchanged."""
+    if reached is None:
+        return depth
+    with np.errstate(invalid="ignore"):
+        same = reached & np.isfinite(clearance) & (np.abs(depth - clearance) <= params.surface_match_m)
+    return np.where(same, np.maximum(depth, clearance), depth)
 
 
 def _near_in_plan(points: np.ndarray, others: np.ndarray, radius_m: float) -> np.ndarray:

@@ -95,6 +95,13 @@ class PipelineConfig:
     by where they landed, 0.07-0.22 m more than by where they truly hit);
     1.0 m is about the 95th percentile of a ray end's height error on the
     rendered flights (0.71-0.89 m on five of eight; RESULTS, session 10);
+    ground_edge_sigma_m / ground_edge_imbalance: the same inside the view,
+    where a crown hides the ground behind it or no ray measured: a cell
+    measures only where the measuring rays along its vertical's image
+    (``ground_edge_reach_m`` either way, weighted by a Gaussian of this
+    sigma, about a ray end's robust height error) cover the two sides
+    within this share of each other (rays_on_both_sides; riverhill s12
+    MAE@r 0.178 -> 0.136 m, RESULTS, session 10);
     profile_centre_px /
     profile_surround_px: the sigmas of cross_profile's difference of
     Gaussians; line_mask_margin_px: detected
@@ -141,6 +148,8 @@ class PipelineConfig:
     ground_cell_min_points: int = 6
     ground_cell_trim: float = 0.25
     ground_edge_reach_m: float = 1.0
+    ground_edge_sigma_m: float = 0.35
+    ground_edge_imbalance: float = 0.3
     profile_centre_px: float = PROFILE_CENTRE_PX
     profile_surround_px: float = PROFILE_SURROUND_PX
     line_mask_margin_px: int = 6
@@ -391,6 +400,13 @@ class Pipeline:
         # A cell collects the rays whose noisy depth puts them over it; by
         # the view's edge the rays from beyond are missing, so its height leans.
         inner = view.vertical_in_view(ground, cfg.ground_edge_reach_m)
+        if inner.any():
+            r = self.rect[k]
+            stride = cfg.ground_options.get("stride_px", 1) / cfg.ground_scale
+            inner[inner] = rays_on_both_sides(
+                self.world_to_rect(k, pose, ground[inner]), self._up_rect(k, pose), g_rect[ok][measures],
+                (r.focal_px, r.cx_px, r.cy_px), lr.shape[:2], cfg.ground_edge_reach_m,
+                cfg.ground_edge_sigma_m, cfg.ground_edge_imbalance, grid_px=max(1, math.ceil(stride)))
         ground, labels, edge_cells, edge_labels = ground[inner], labels[inner], ground[~inner], labels[~inner]
         t["ground_3d"] += time.perf_counter() - t0
 
@@ -616,6 +632,49 @@ def cross_profile(image: np.ndarray, centreline: np.ndarray, centre_px: float = 
 def _check_trim(trim: float) -> None:
     if not 0.0 <= trim <= 0.5:
         raise ClearanceError(f"PipelineConfig.ground_cell_trim must be in [0, 0.5], got {trim}")
+
+
+def rays_on_both_sides(cells_rect: np.ndarray, up_rect: np.ndarray, rays_rect: np.ndarray,
+                       pinhole: tuple[float, float, float], shape, reach_m: float, sigma_m: float,
+                       max_imbalance: float, grid_px: int = 1, samples: int = 21) -> np.ndarray:
+    """(K,) bool: whether the measuring rays reach each cell from both sides
+    of its vertical about equally.
+
+    A ray lands on the cell's vertical where its noisy depth puts it, so the
+    rays a cell collects are those whose pixels image that vertical about
+    the cell. The vertical is sampled from ``reach_m`` below the cell to as
+    far above (``samples`` points, weighted by a Gaussian of ``sigma_m``),
+    each sample is covered when a measuring ray lies in its ``grid_px``
+    pixel cell (single gaps of the ray grid closed), and the cell passes
+    when the weighted cover below and above differ by at most
+    ``max_imbalance`` (outside the image counts as uncovered).
+
+    cells_rect (K, 3) and rays_rect (R, 3): rectified camera frame, m;
+    up_rect (3,): the world's up there; pinhole: (focal_px, cx_px, cy_px);
+    shape: the image's (H, W)."""
+    f, cx, cy = pinhole
+    h, w = shape[:2]
+    g = int(grid_px)
+    cover = np.zeros((h // g + 1, w // g + 1), bool)
+
+    def pixels(p):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u, v = f * p[..., 0] / p[..., 2] + cx, f * p[..., 1] / p[..., 2] + cy
+        inside = (p[..., 2] > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        return np.where(inside, u, 0).astype(np.int64) // g, np.where(inside, v, 0).astype(np.int64) // g, inside
+
+    ru, rv, rin = pixels(rays_rect)
+    cover[rv[rin], ru[rin]] = True
+    # the rays form a grid of grid_px: close single gaps in it
+    cover |= (np.roll(cover, 1, 0) & np.roll(cover, -1, 0)) | (np.roll(cover, 1, 1) & np.roll(cover, -1, 1))
+    t = np.linspace(-reach_m, reach_m, int(samples))
+    wt = np.exp(-0.5 * (t / sigma_m) ** 2)
+    su, sv, sin = pixels(cells_rect[:, None, :] + t[None, :, None] * np.asarray(up_rect)[None, None, :])
+    hit = sin & cover[sv, su]
+    up, down = t > 0, t < 0
+    above = (hit[:, up] * wt[up]).sum(axis=1) / wt[up].sum()
+    below = (hit[:, down] * wt[down]).sum(axis=1) / wt[down].sum()
+    return np.abs(above - below) <= max_imbalance
 
 
 def reduce_cells(points_world: np.ndarray, labels: np.ndarray, cell_m: float, min_points: int,

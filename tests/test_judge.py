@@ -637,12 +637,12 @@ def test_view_depth_caps_the_observed_depth_and_withholds_a_partly_seen_clearanc
         judge_one(22.0, g, lab, 11.9, view_depth_m=np.array([1.0, 2.0]))
 
 
-def test_leaning_points_only_keep_a_violation():
+def test_leaning_points_only_keep_a_violation_or_warning():
     """Leaning points (cells by the view's edge) are unmeasured, so a crown
     top among them 3.4 m above the measured top withholds an ordinary
-    clearance; but where the top with them breaks its rule, the violation
-    stands with their clearance, and a violation of the measured top is
-    the measured one."""
+    clearance; but where the top with them falls below its rule plus
+    margin, that violation or warning stands with their clearance, as the
+    judge gave it before the edge cells were set apart."""
     rng = np.random.default_rng(6)
     g, lab = flat_ground(10.0, OTHER)
     crown, crown_lab = disk_points(0.3, 0.0, 13.4, 0.1, 4, rng, TREE)
@@ -653,9 +653,17 @@ def test_leaning_points_only_keep_a_violation():
     close = judge_one(16.8, g, lab, 20.0, **kw)           # 6.8 m clears 6.5 m; 3.4 m over the crown does not
     assert close.clearance_m[0] == pytest.approx(3.4) and close.status[0] == records.VIOLATION
     assert close.ground_class[0] == "tree" and close.threshold_m[0] == pytest.approx(3.5)
-    low = judge_one(16.0, g, lab, 20.0, **kw)             # 6.0 m over the ground already breaks 6.5 m
-    assert low.clearance_m[0] == pytest.approx(6.0) and low.ground_class[0] == "other"
+    # both break their rules (6.0 m over the ground, 2.6 m over the crown): the higher top stands
+    low = judge_one(16.0, g, lab, 20.0, **kw)
+    assert low.clearance_m[0] == pytest.approx(2.6) and low.ground_class[0] == "tree"
     assert low.status[0] == records.VIOLATION
+    # a higher leaning top that clears its rule and margin changes nothing
+    high = judge_one(30.0, g, lab, 20.0, column_reaches_surface=np.array([False]), **kw)
+    assert np.isnan(high.clearance_m[0])      # withheld: the crown stands 3.4 m above the measured top
+    # 3.8 m over the crown: within its 0.5 m margin, a warning, the column seen down to the crown
+    warn = judge_one(17.2, g, lab, 3.75, column_reaches_surface=np.array([True]), **kw)
+    assert warn.clearance_m[0] == pytest.approx(3.8) and warn.status[0] == records.WARNING
+    assert warn.observed_depth_m[0] == pytest.approx(3.8)
     plain = judge_one(16.8, g, lab, 20.0, unmeasured_points_world=crown)   # without them: withheld
     assert np.isnan(plain.clearance_m[0])
     with pytest.raises(ShapeError, match="leaning_points_world"):

@@ -84,7 +84,9 @@ def test_ramp_points_and_sparse_cells_are_seen_but_measure_no_height(perceived):
     sparse, edge = unmeasured[at_end][~full], unmeasured[at_end][full]
     as_set = {tuple(r) for r in ends}
     assert len(sparse) > 10 and all(tuple(r) in as_set for r in sparse)
-    assert len(edge) > 0 and not p.ground_view.vertical_in_view(edge, reach).any()
-    # ... and they go to the judge as leaning too, with their classes (only a violation of theirs stands)
+    # (by the image's edge, or where the rays along the vertical end on one
+    # side: test_pipeline's rays_on_both_sides)
+    assert len(edge) > 0 and not p.ground_view.vertical_in_view(edge, reach).all()
+    # ... and they go to the judge as leaning too, with their classes (only an alarm of theirs stands)
     assert {tuple(r) for r in edge} == {tuple(r) for r in p.leaning_points_world}
     assert len(p.leaning_labels) == len(p.leaning_points_world)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clearance_engine.onboard.pipeline import _reconstruct, reduce_cells, reconstruct_lines
+from clearance_engine.onboard.pipeline import _reconstruct, rays_on_both_sides, reduce_cells, reconstruct_lines
 from clearance_engine.plugins.line_3d import CatenaryFit, LineReconstruction
 
 
@@ -312,3 +312,26 @@ def test_pipeline_rejects_a_ground_cell_trim_outside_its_range_before_it_starts(
     from clearance_engine.onboard.pipeline import Pipeline, PipelineConfig
     with pytest.raises(ClearanceError, match="PipelineConfig.ground_cell_trim"):
         Pipeline(None, None, PipelineConfig(ground_cell_trim=0.7))
+
+
+def test_rays_on_both_sides_flags_cells_where_the_rays_end_on_one_side():
+    """Rays cover the top half of the image (rows < 300): a cell whose
+    vertical crosses that border, or leaves the image, collects rays from
+    one side only; cells well inside the covered half, or far from any ray,
+    pass (the latter collect no rays anyway)."""
+    f, cx, cy, h, w = 3000.0, 399.5, 299.5, 600, 800
+    up = np.array([0.0, -np.sqrt(0.5), -np.sqrt(0.5)])         # pitched 45 deg down
+    uu, vv = np.meshgrid(np.arange(0, w, 3.0), np.arange(0, 300, 3.0))
+    z = 40.0
+    rays = np.column_stack([(uu.ravel() - cx) / f * z, (vv.ravel() - cy) / f * z, np.full(uu.size, z)])
+
+    def cell(u, v):
+        return np.array([(u - cx) / f * z, (v - cy) / f * z, z])
+
+    cells = np.array([cell(400, 150), cell(400, 300), cell(400, 290), cell(400, 312), cell(400, 4),
+                      cell(400, 520)])
+    got = rays_on_both_sides(cells, up, rays, (f, cx, cy), (h, w), 1.0, 0.35, 0.3, grid_px=3)
+    assert got.tolist() == [True, False, False, False, False, True]
+    # a looser bound passes the cells a few rows off the border
+    loose = rays_on_both_sides(cells, up, rays, (f, cx, cy), (h, w), 1.0, 0.35, 0.95, grid_px=3)
+    assert loose[[0, 5]].all() and loose.sum() >= 3
