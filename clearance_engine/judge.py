@@ -224,10 +224,11 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
                             unmeasured points.
     leaning_points_world / leaning_labels: (L, 3) float64 / (L,) int, or
                             None: measured surface points whose height may
-                            lean by a few tenths of a metre (ground cells by
-                            the view's edge). They set no clearance and
-                            make no column safe; pass them also as
-                            unmeasured points. Where the top with them is
+                            lean by a few tenths of a metre (ground cells
+                            whose rays came from one side of their
+                            vertical). They count as unmeasured points
+                            (above), so they set no clearance and make no
+                            column safe. Where the top with them is
                             the higher and its clearance falls below its
                             rule plus margin (a violation or a warning),
                             that top stands, with their clearance (what the
@@ -261,6 +262,7 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
 
     ground_alt, cls = ground_below(cond, ground, labels, params)
     lean_alt = None
+    lean = np.empty((0, 3))
     if leaning_points_world is not None:
         lean = check_shape(leaning_points_world, ["L", 3], "leaning_points_world")
         lean_labels = _check_labels(leaning_labels, lean, class_names)
@@ -272,14 +274,15 @@ def judge_frame(frame_ts: int, conductor_points_world, ground_points_world, grou
             lean_alt[near], lean_cls[near] = ground_below(cond[near], np.vstack([ground, lean]),
                                                           np.concatenate([labels, lean_labels]), params)
     hidden = np.zeros(n, dtype=bool)
+    edges = lean                                   # leaning points are unmeasured too
     if unmeasured_points_world is not None:
-        edges = check_shape(unmeasured_points_world, ["K", 3], "unmeasured_points_world")
-        if len(edges) and np.isfinite(ground_alt).any():
-            # direct support only: a fill from neighbouring cells is no evidence here
-            edge_alt, _ = ground_below(cond, edges, np.zeros(len(edges), dtype=np.int64), params,
-                                       fill=False, rim=False)
-            with np.errstate(invalid="ignore"):
-                hidden = edge_alt > ground_alt + params.hidden_edge_m
+        edges = np.vstack([check_shape(unmeasured_points_world, ["K", 3], "unmeasured_points_world"), lean])
+    if len(edges) and np.isfinite(ground_alt).any():
+        # direct support only: a fill from neighbouring cells is no evidence here
+        edge_alt, _ = ground_below(cond, edges, np.zeros(len(edges), dtype=np.int64), params,
+                                   fill=False, rim=False)
+        with np.errstate(invalid="ignore"):
+            hidden = edge_alt > ground_alt + params.hidden_edge_m
     surface = np.isfinite(ground_alt)
     clearance = np.where(surface, cond[:, 2] - ground_alt, np.nan)
     seen_depth = depth

@@ -188,10 +188,11 @@ class Perceived:
     ramp, then the medians of cells too sparse to measure (seen, not
     measuring a height; judge.judge_frame), or None.
     free_depth_m: (N,) the column depth seen over its whole disk, or None.
-    leaning_points_world (L, 3) / leaning_labels (L,): the cells by the
-    view's edge (PipelineConfig.ground_edge_reach_m), also among the
-    unmeasured points: their heights lean, so they only keep a violation
-    (judge.judge_frame), or None.
+    leaning_points_world (L, 3) / leaning_labels (L,): the full cells whose
+    rays came from one side of their vertical, by the view's edge or
+    inside it (PipelineConfig.ground_edge_reach_m and after): their heights
+    lean, so the judge counts them as unmeasured and only keeps an alarm
+    they show (judge.judge_frame), or None.
     """
 
     frame_ts: int
@@ -423,7 +424,7 @@ class Pipeline:
             camera_world=camera, timings_s=t, lines_seen=lines_seen, guidance_points_world=guide,
             ground_view=view,
             ray_ends_world=ends, ray_labels=end_labels,
-            unmeasured_points_world=np.vstack([rays[~measures], sparse, edge_cells]),
+            unmeasured_points_world=np.vstack([rays[~measures], sparse]),
             free_depth_m=obs.free_depth_m if obs is not None else np.zeros(0),
             leaning_points_world=edge_cells, leaning_labels=edge_labels)
 
@@ -665,8 +666,11 @@ def rays_on_both_sides(cells_rect: np.ndarray, up_rect: np.ndarray, rays_rect: n
 
     ru, rv, rin = pixels(rays_rect)
     cover[rv[rin], ru[rin]] = True
-    # the rays form a grid of grid_px: close single gaps in it
-    cover |= (np.roll(cover, 1, 0) & np.roll(cover, -1, 0)) | (np.roll(cover, 1, 1) & np.roll(cover, -1, 1))
+    # the rays form a grid of grid_px: close single gaps in it (not across the image's border)
+    gap = np.zeros_like(cover)
+    gap[1:-1, :] |= cover[:-2, :] & cover[2:, :]
+    gap[:, 1:-1] |= cover[:, :-2] & cover[:, 2:]
+    cover |= gap
     t = np.linspace(-reach_m, reach_m, int(samples))
     wt = np.exp(-0.5 * (t / sigma_m) ** 2)
     su, sv, sin = pixels(cells_rect[:, None, :] + t[None, :, None] * np.asarray(up_rect)[None, None, :])

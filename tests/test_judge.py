@@ -646,7 +646,7 @@ def test_leaning_points_only_keep_a_violation_or_warning():
     rng = np.random.default_rng(6)
     g, lab = flat_ground(10.0, OTHER)
     crown, crown_lab = disk_points(0.3, 0.0, 13.4, 0.1, 4, rng, TREE)
-    kw = dict(unmeasured_points_world=crown, leaning_points_world=crown, leaning_labels=crown_lab)
+    kw = dict(leaning_points_world=crown, leaning_labels=crown_lab)      # unmeasured as well, by themselves
     # the rays end on the crown: observed down to it (6.6 m), which clears its 3.5 m
     ok = judge_one(20.0, g, lab, 6.6, **kw)
     assert np.isnan(ok.clearance_m[0]) and ok.status[0] == records.UNVERIFIED

@@ -49,8 +49,8 @@ def test_ramp_points_and_sparse_cells_are_seen_but_measure_no_height(perceived):
     """Every matched ray is either a measuring ray end (the seen-in-part
     evidence) or an unmeasured ramp point, never both; the judge's cells come
     from cells holding enough measuring rays whose vertical stays in view,
-    and the median of every sparser cell, and every full cell by the view's
-    edge, is handed over as unmeasured."""
+    and the median of every sparser cell is handed over as unmeasured; the
+    full cells whose rays came from one side go over as leaning."""
     p, _ = perceived
     cfg = PipelineConfig()
     ends, unmeasured, cells = p.ray_ends_world, p.unmeasured_points_world, p.ground_points_world
@@ -76,17 +76,20 @@ def test_ramp_points_and_sparse_cells_are_seen_but_measure_no_height(perceived):
     reach = cfg.ground_edge_reach_m
     assert p.ground_view.vertical_in_view(cells, reach).all()
 
-    # unmeasured: ramp points (not at a measuring ray's end), the median ray
-    # of each sparser cell, and the full cells by the view's edge
+    # unmeasured: ramp points (not at a measuring ray's end) and the median
+    # ray of each sparser cell
     at_end = np.array([tuple(r[:2]) in plan_set for r in unmeasured])
     assert (~at_end).sum() > 100
-    full = rays_in_cell(unmeasured[at_end]) >= cfg.ground_cell_min_points
-    sparse, edge = unmeasured[at_end][~full], unmeasured[at_end][full]
+    sparse = unmeasured[at_end]
     as_set = {tuple(r) for r in ends}
     assert len(sparse) > 10 and all(tuple(r) in as_set for r in sparse)
-    # (by the image's edge, or where the rays along the vertical end on one
-    # side: test_pipeline's rays_on_both_sides)
-    assert len(edge) > 0 and not p.ground_view.vertical_in_view(edge, reach).all()
-    # ... and they go to the judge as leaning too, with their classes (only an alarm of theirs stands)
-    assert {tuple(r) for r in edge} == {tuple(r) for r in p.leaning_points_world}
-    assert len(p.leaning_labels) == len(p.leaning_points_world)
+    assert (rays_in_cell(sparse) < cfg.ground_cell_min_points).all()
+    # leaning: full cells whose rays came from one side of their vertical, by
+    # the image's edge or inside the view (test_pipeline's rays_on_both_sides);
+    # the judge counts them as unmeasured and keeps only an alarm of theirs
+    lean = p.leaning_points_world
+    assert len(lean) > 0 and len(p.leaning_labels) == len(lean)
+    assert all(tuple(r[:2]) in plan_set for r in lean)
+    assert (rays_in_cell(lean) >= cfg.ground_cell_min_points).all()
+    assert not {tuple(r) for r in lean} & {tuple(r) for r in cells}
+    assert not p.ground_view.vertical_in_view(lean, reach).all()
