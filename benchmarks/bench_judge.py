@@ -7,12 +7,17 @@ two circuits of three sagging conductors along it.
 
     .venv/bin/python benchmarks/bench_judge.py [--runs 7] [--conductor 20000] [--ground 1000000]
     .venv/bin/python benchmarks/bench_judge.py --cells 0.25     # as the pipeline hands ground over
+    .venv/bin/python benchmarks/bench_judge.py --cells 0.25 --leaning 0.1
 
 Prints the median wall time of judge_frame (target: < 0.3 s on the 2-core
 dev machine), its CPU time and the status counts, with the default params
 and, interleaved in the same run, without the rim interpolation
 (rim_reach_m=0). --cells M first reduces the cloud to one point per M m
 cell (onboard.pipeline.reduce_cells), which is what the rim works on.
+--leaning F adds a third variant: the ground points of the footprint's
+outer band (|y| > 15 m, by the view's edge) and a random share F of the
+rest are handed over as leaning cells (seen, not measured, keeping the
+alarms they show), as the pipeline does.
 """
 from __future__ import annotations
 
@@ -88,6 +93,8 @@ def main() -> None:
     ap.add_argument("--ground", type=int, default=1_000_000)
     ap.add_argument("--cells", type=float, default=None, metavar="M",
                     help="reduce the ground to one point per M m cell first (as the pipeline does)")
+    ap.add_argument("--leaning", type=float, default=None, metavar="F",
+                    help="also judge with the outer band and a share F of the ground as leaning cells")
     args = ap.parse_args()
     cond, ground, lab, depth = scene(args.conductor, args.ground)
     if args.cells:
@@ -95,14 +102,21 @@ def main() -> None:
 
         ground, lab, _ = reduce_cells(ground, lab, args.cells, 1)
     rs = ruleset_220kv()
-    variants = {"default": JudgeParams(), "rim_reach_m=0": JudgeParams(rim_reach_m=0.0)}
+    variants = {"default": (JudgeParams(), {}), "rim_reach_m=0": (JudgeParams(rim_reach_m=0.0), {})}
+    if args.leaning is not None:
+        lean = (np.abs(ground[:, 1]) > 15.0) | (np.random.default_rng(1).random(len(ground)) < args.leaning)
+        variants[f"leaning {lean.mean():.0%}"] = (JudgeParams(), {
+            "ground": ground[~lean], "labels": lab[~lean],
+            "leaning_points_world": ground[lean], "leaning_labels": lab[lean]})
     times = {k: [] for k in variants}
     cpu = {k: [] for k in variants}
     out = {}
     for _ in range(args.runs):
-        for name, params in variants.items():          # interleaved: the machine is noisy
+        for name, (params, split) in variants.items():          # interleaved: the machine is noisy
+            kw = dict(split)
+            g, gl = kw.pop("ground", ground), kw.pop("labels", lab)
             t0, c0 = time.perf_counter(), time.process_time()
-            out[name] = judge_frame(1, cond, ground, lab, rs, observed_depth_m=depth, params=params)
+            out[name] = judge_frame(1, cond, g, gl, rs, observed_depth_m=depth, params=params, **kw)
             times[name].append(time.perf_counter() - t0)
             cpu[name].append(time.process_time() - c0)
     for name in variants:

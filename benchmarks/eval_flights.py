@@ -76,7 +76,7 @@ def main(argv=None) -> int:
             f"{'bias m':>7} {'MAE@r m':>7} {'p95@r m':>7} {'violating':>9} {'confirmed':>9} {'suspected':>9} {'false trk':>9} {'false safe':>10} {'f.safe@r':>8} "
             f"{'safe near':>9} {'s/frame':>7}")
     print(head)
-    stages = []
+    stages, evaluated = [], []
     for name, path in flights:
         with tempfile.TemporaryDirectory() as tmp:
             db = Path(tmp) / "findings.db"
@@ -91,6 +91,8 @@ def main(argv=None) -> int:
               f"{len(ev.false_tracks):>9} "
               f"{ev.false_safe:>10} {ev.false_safe_support:>8} {ev.safe_near_violation:>9} {lat:>7.2f}", flush=True)
         stages.append((name, summary.stage_latency_s, summary.status_counts))
+        evaluated.append((name, ev))
+    print_pooled(evaluated)
     print("\nstatus counts (violation / warning / safe / unverified)")
     for name, _, counts in stages:
         print(f"{name:<26} " + " / ".join(str(counts[k]) for k in ("violation", "warning", "safe", "unverified")))
@@ -98,6 +100,26 @@ def main(argv=None) -> int:
     for name, per, _ in stages:
         print(f"{name:<26} " + "  ".join(f"{st} {v['median']:.3f} ({v['p95']:.3f})" for st, v in per.items()))
     return 0
+
+
+def print_pooled(evaluated, mae_target_m: float = 0.15, p95_target_m: float = 0.4) -> None:
+    """Which flights with a clearance meet both error targets against the
+    measurand, and the errors of all their measurements pooled."""
+    import numpy as np
+
+    scored = [(name, np.asarray(ev.support_errors_m, dtype=np.float64)) for name, ev in evaluated]
+    scored = [(name, e[np.isfinite(e)]) for name, e in scored]
+    scored = [(name, e) for name, e in scored if e.size]
+    if not scored:
+        return
+    miss = [name for name, e in scored
+            if not (np.abs(e).mean() <= mae_target_m and np.percentile(np.abs(e), 95) <= p95_target_m)]
+    pooled = np.abs(np.concatenate([e for _, e in scored]))
+    plumb = np.abs(np.concatenate([np.asarray(ev.clearance_errors_m, dtype=np.float64) for _, ev in evaluated]))
+    print(f"\nagainst the measurand: {len(scored) - len(miss)} of {len(scored)} flights with a clearance meet "
+          f"MAE <= {mae_target_m:g} m and p95 <= {p95_target_m:g} m" + (f" (not: {', '.join(miss)})" if miss else ""))
+    print(f"pooled, {pooled.size} measurements: MAE@r {pooled.mean():.3f} m, p95@r {np.percentile(pooled, 95):.3f} m; "
+          f"against the truth directly below MAE {plumb.mean():.3f} m, p95 {np.percentile(plumb, 95):.3f} m")
 
 
 def numeric_fields(pairs: list[str], config_cls, flag: str = "--set") -> dict:

@@ -49,6 +49,11 @@ class FlightEvaluation:
     support_mae_m: float = float("nan")
     support_p95_m: float = float("nan")
     support_bias_m: float = float("nan")
+    # per measurement with a clearance on a true conductor (store order), m:
+    # measured minus truth directly below / minus the measurand (NaN where
+    # support.csv gives none), so flights can be pooled
+    clearance_errors_m: list[float] = field(default_factory=list)
+    support_errors_m: list[float] = field(default_factory=list)
     violating_obstacles: list[str] = field(default_factory=list)
     found_confirmed: list[str] = field(default_factory=list)
     found_suspected: list[str] = field(default_factory=list)
@@ -119,8 +124,10 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
             ev.clearance_mae_m = float(np.abs(err).mean())
             ev.clearance_p95_m = float(np.percentile(np.abs(err), 95))
             ev.clearance_bias_m = float(err.mean())
+            ev.clearance_errors_m = err.tolist()
             if support is not None:
                 err_s = clear[ok] - foot.interpolate(support)[ok]
+                ev.support_errors_m = err_s.tolist()
                 err_s = err_s[np.isfinite(err_s)]
                 if err_s.size:
                     ev.support_mae_m = float(np.abs(err_s).mean())

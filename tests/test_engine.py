@@ -4,7 +4,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pluggy
 import pytest
 from click.testing import CliRunner
 
@@ -15,7 +14,7 @@ from clearance_engine.fixtures.demo_run import run_demo
 from clearance_engine.fixtures.demo_scene import DemoCamera, DemoScene, demo_corridor_path
 from clearance_engine.hookspecs import hookimpl
 from clearance_engine.pluginmanager import new_plugin_manager
-from clearance_engine.records import SAFE, UNVERIFIED, VIOLATION
+from clearance_engine.records import SAFE, VIOLATION
 from clearance_engine.rules import load_ruleset
 from clearance_engine.store import FindingsStore, RunManifest
 

@@ -174,6 +174,10 @@ def test_eval_flight_scores_the_judges_measurand_when_support_truth_exists(repo_
         assert ev.support_radius_m == 0.5
         assert ev.support_mae_m == pytest.approx(0.0, abs=1e-3)
         assert ev.clearance_mae_m > 0.5                    # the rim rows, against the plumb truth
+        # the per-measurement errors behind the figures, for pooling flights
+        assert len(ev.clearance_errors_m) == len(ev.support_errors_m) == len(pick)
+        assert np.abs(ev.clearance_errors_m).mean() == pytest.approx(ev.clearance_mae_m)
+        assert np.mean(ev.support_errors_m) == pytest.approx(ev.support_bias_m)
         assert ev.clearance_bias_m < 0.0
         assert ev.false_safe == 0 and ev.false_safe_support == 0     # nothing judged safe
     with FindingsStore(tmp_path / "empty.db") as store:        # a run that measured nothing
@@ -269,3 +273,24 @@ def test_eval_flight_scores_a_measurement_between_rows_against_the_truth_there(r
     assert ev.on_true_conductor_pct == 100.0
     assert ev.support_mae_m == pytest.approx(0.0, abs=1e-3)          # the nearer row: 0.5 m
     assert ev.clearance_mae_m == pytest.approx(np.abs(measured - plumb[pick]).mean(), abs=1e-3)
+
+
+def test_eval_flights_pools_the_flights_and_names_the_misses(capsys):
+    """benchmarks/eval_flights.py's summary: per flight against both targets,
+    and every measurement of every flight pooled (NaN measurands left out)."""
+    import sys
+    from pathlib import Path
+
+    from clearance_engine.evaluation import FlightEvaluation
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    try:
+        from eval_flights import print_pooled
+    finally:
+        sys.path.pop(0)
+    good = FlightEvaluation(support_errors_m=[0.1, -0.2, 0.05], clearance_errors_m=[0.3, 0.1, 0.2])
+    bad = FlightEvaluation(support_errors_m=[0.5, float("nan")], clearance_errors_m=[0.5, 0.6])
+    print_pooled([("good", good), ("bad", bad), ("published", FlightEvaluation())])
+    out = capsys.readouterr().out
+    assert "1 of 2 flights with a clearance meet" in out and "(not: bad)" in out
+    assert "pooled, 4 measurements: MAE@r 0.213 m" in out
+    assert f"MAE {np.mean([0.3, 0.1, 0.2, 0.5, 0.6]):.3f} m" in out
