@@ -13,14 +13,16 @@ chain, and compares the centres with the painted axis:
               made of; a centre error s_n across a line crossing the rows at
               theta is s_n / sin(theta) along them)
 
-On a uniform background the same estimator gives sd ~0.04 px and block50
-~0.003 px; the rest is texture. The painted wire is a flat box, a rendered
+On a uniform background (--uniform) a 3.5 px wire at 9 deg gives sd 0.037
+px and block50 0.0045 px, against 0.13 / 0.066 px on the rendered frames:
+the rest is texture. The painted wire is a flat box, a rendered
 conductor a shaded cylinder, so compare estimators on whole flights too
 (benchmarks/line_errors.py): a 1.0 px DoG centre does better than 0.7 px
 here on 3.5 px wires, and worse on 7 of 8 rendered survey flights.
 
     .venv/bin/python benchmarks/line_centre_texture.py FLIGHT [FLIGHT ...]
     .venv/bin/python benchmarks/line_centre_texture.py FLIGHT --centre-px 1.0 --surround-px 4
+    .venv/bin/python benchmarks/line_centre_texture.py FLIGHT --uniform     # no texture
 """
 from __future__ import annotations
 
@@ -75,13 +77,20 @@ def main(argv=None) -> int:
     ap.add_argument("--angle", type=float, action="append", help="deg to the rows (default 9, 30)")
     ap.add_argument("--centre-px", type=float, default=None)
     ap.add_argument("--surround-px", type=float, default=None)
+    ap.add_argument("--uniform", action="store_true",
+                    help="instead of the flights' frames, a uniform gray one with the renderer's sensor noise")
     args = ap.parse_args(argv)
     from clearance_engine.onboard.pipeline import PROFILE_CENTRE_PX, PROFILE_SURROUND_PX
 
     sc = args.centre_px if args.centre_px is not None else PROFILE_CENTRE_PX
     ss = args.surround_px if args.surround_px is not None else PROFILE_SURROUND_PX
     images = []
-    for flight in args.flights:
+    if args.uniform:
+        from clearance_engine.fixtures.render import finish
+
+        # the noise is added after the wire is painted (paint_noisy below)
+        images = [np.full((960, 1280, 3), 150, np.uint8)] * args.frames
+    for flight in ([] if args.uniform else args.flights):
         files = sorted((flight / "mav0" / "cam2" / "data").glob("*.png"))
         if not files:
             print(f"{flight}: no mav0/cam2/data/*.png", file=sys.stderr)
@@ -95,7 +104,11 @@ def main(argv=None) -> int:
             for img in images:
                 h = img.shape[0]
                 for y0 in np.linspace(0.25 * h, 0.8 * h, 4) + 0.37:
-                    off = centre_offsets(paint(img, y0, np.radians(angle), width), y0, np.radians(angle), sc, ss)
+                    painted = paint(img, y0, np.radians(angle), width)
+                    if args.uniform:
+                        painted = finish(painted[..., ::-1].astype(np.float32), np.random.default_rng(len(sd)),
+                                         blur_sigma_px=0.0)
+                    off = centre_offsets(painted, y0, np.radians(angle), sc, ss)
                     if off.size < 100:
                         continue
                     sd.append(off.std())
