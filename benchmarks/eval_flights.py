@@ -7,6 +7,8 @@ fresh store and compares with its groundtruth/ (`clearance eval flight`).
     .venv/bin/python benchmarks/eval_flights.py                      # the default set
     .venv/bin/python benchmarks/eval_flights.py farmland:survey:1 village:published:2
     .venv/bin/python benchmarks/eval_flights.py --dir /tmp/my-flight  # an existing folder
+    .venv/bin/python benchmarks/eval_flights.py SPECS... --errors-out a.json   # keep the errors
+    .venv/bin/python benchmarks/eval_flights.py --pool-from a.json b.json     # pool earlier runs
 
 Targets (issue 4), over measurements with a clearance: MAE <= 0.15 m, p95 <=
 0.4 m, >= 95 % on a true conductor; survey: every violating obstacle
@@ -45,7 +47,14 @@ def main(argv=None) -> int:
                     help="the learned line detector and ground segmenter instead of the registry's defaults")
     ap.add_argument("--cold-heap", action="store_true",
                     help="leave glibc's allocator at its defaults (onboard run keeps the heap warm)")
+    ap.add_argument("--errors-out", type=Path, default=None, metavar="FILE.json",
+                    help="also write each flight's per-measurement errors, for --pool-from")
+    ap.add_argument("--pool-from", type=Path, nargs="+", default=None, metavar="FILE.json",
+                    help="run nothing: pool the errors that earlier --errors-out runs wrote")
     args = ap.parse_args(argv)
+    if args.pool_from:
+        print_pooled(load_errors(args.pool_from))
+        return 0
 
     from clearance_engine.corridor import load_corridor
     from clearance_engine.evaluation import evaluate_flight
@@ -93,6 +102,8 @@ def main(argv=None) -> int:
         stages.append((name, summary.stage_latency_s, summary.status_counts))
         evaluated.append((name, ev))
     print_pooled(evaluated)
+    if args.errors_out:
+        save_errors(args.errors_out, evaluated)
     print("\nstatus counts (violation / warning / safe / unverified)")
     for name, _, counts in stages:
         print(f"{name:<26} " + " / ".join(str(counts[k]) for k in ("violation", "warning", "safe", "unverified")))
@@ -120,6 +131,66 @@ def print_pooled(evaluated, mae_target_m: float = 0.15, p95_target_m: float = 0.
           f"MAE <= {mae_target_m:g} m and p95 <= {p95_target_m:g} m" + (f" (not: {', '.join(miss)})" if miss else ""))
     print(f"pooled, {pooled.size} measurements: MAE@r {pooled.mean():.3f} m, p95@r {np.percentile(pooled, 95):.3f} m; "
           f"against the truth directly below MAE {plumb.mean():.3f} m, p95 {np.percentile(plumb, 95):.3f} m")
+    mae_ci, p95_ci = flight_bootstrap([np.abs(e) for _, e in scored])
+    print(f"95 % interval, flights resampled ({len(scored)} flights): MAE@r {mae_ci[0]:.3f}-{mae_ci[1]:.3f} m, "
+          f"p95@r {p95_ci[0]:.3f}-{p95_ci[1]:.3f} m")
+    by_scene: dict[str, list] = {}
+    for name, e in scored:
+        by_scene.setdefault(name.split(":")[0], []).append(np.abs(e))
+    if len(by_scene) > 1:
+        print("pooled per scene: " + "; ".join(
+            f"{scene} ({len(es)} flights, {sum(x.size for x in es)} meas) MAE@r {np.concatenate(es).mean():.3f} m, "
+            f"p95@r {np.percentile(np.concatenate(es), 95):.3f} m" for scene, es in sorted(by_scene.items())))
+
+
+def save_errors(path: Path, evaluated) -> None:
+    """Per flight, the per-measurement errors print_pooled needs (NaN as null)."""
+    import json
+    import math
+
+    def clean(xs):
+        return [x if math.isfinite(x) else None for x in map(float, xs)]
+
+    path.write_text(json.dumps({name: {"support_errors_m": clean(ev.support_errors_m),
+                                       "clearance_errors_m": clean(ev.clearance_errors_m)}
+                                for name, ev in evaluated}, indent=1))
+
+
+def load_errors(paths) -> list:
+    """(name, FlightEvaluation) pairs from save_errors files; a flight named in
+    several files is taken from the last."""
+    import json
+
+    from clearance_engine.evaluation import FlightEvaluation
+
+    flights: dict = {}
+    for path in paths:
+        try:
+            doc = json.loads(Path(path).read_text())
+        except (OSError, ValueError) as exc:
+            raise SystemExit(f"{path}: cannot read the errors file: {exc}")
+        for name, errs in doc.items():
+            nan = float("nan")
+            flights[name] = FlightEvaluation(
+                support_errors_m=[nan if x is None else x for x in errs["support_errors_m"]],
+                clearance_errors_m=[nan if x is None else x for x in errs["clearance_errors_m"]])
+    return list(flights.items())
+
+
+def flight_bootstrap(abs_errors_per_flight: list, draws: int = 2000, seed: int = 0
+                     ) -> tuple[tuple[float, float], tuple[float, float]]:
+    """2.5-97.5 % intervals of the pooled MAE and p95 when whole flights are
+    resampled with replacement: measurements of one flight share its scene
+    and its pose, so they are not independent draws."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    n = len(abs_errors_per_flight)
+    maes, p95s = np.empty(draws), np.empty(draws)
+    for k in range(draws):
+        pick = np.concatenate([abs_errors_per_flight[i] for i in rng.integers(0, n, n)])
+        maes[k], p95s[k] = pick.mean(), np.percentile(pick, 95)
+    return (tuple(np.percentile(maes, [2.5, 97.5])), tuple(np.percentile(p95s, [2.5, 97.5])))
 
 
 def numeric_fields(pairs: list[str], config_cls, flag: str = "--set") -> dict:

@@ -839,7 +839,7 @@ class _YAMLReader(_Reader):
                            self.get(row, k, "lon", "num", lo=-180.0, hi=180.0),
                            self.get(row, k, "ground_alt", "num", nullable=True)))
 
-        spans, span_len, span_seen = [], {}, {}
+        spans, span_seen = [], {}
         rows = self.get(doc, (), "spans", "list")
         if not rows:
             self.fail(("spans",), "needs at least one span")

@@ -116,7 +116,7 @@ class RecordedFlightSource(Source):
         if isinstance(loops, bool) or not isinstance(loops, int) or loops < 1:
             raise ValueError(f"loops must be a positive integer, got {loops!r}")
         self.loops = loops
-        upper, lower = self.flight.pair_frames(0), self.flight.pair_frames(1)
+        upper = self.flight.pair_frames(0)  # the upper pair's frames open the frame sets (sync rule)
         if sync.frame_period_ns is None:
             sync = SyncConfig(frame_period_ns=median_period_ns(upper) or DEFAULT_FRAME_PERIOD_NS,
                               max_skew_ns=sync.max_skew_ns,

@@ -289,8 +289,55 @@ def test_eval_flights_pools_the_flights_and_names_the_misses(capsys):
         sys.path.pop(0)
     good = FlightEvaluation(support_errors_m=[0.1, -0.2, 0.05], clearance_errors_m=[0.3, 0.1, 0.2])
     bad = FlightEvaluation(support_errors_m=[0.5, float("nan")], clearance_errors_m=[0.5, 0.6])
-    print_pooled([("good", good), ("bad", bad), ("published", FlightEvaluation())])
+    print_pooled([("farmland:survey:1", good), ("village:survey:2", bad), ("village:published:3", FlightEvaluation())])
     out = capsys.readouterr().out
-    assert "1 of 2 flights with a clearance meet" in out and "(not: bad)" in out
+    assert "1 of 2 flights with a clearance meet" in out and "(not: village:survey:2)" in out
     assert "pooled, 4 measurements: MAE@r 0.213 m" in out
     assert f"MAE {np.mean([0.3, 0.1, 0.2, 0.5, 0.6]):.3f} m" in out
+    assert "95 % interval, flights resampled (2 flights): MAE@r" in out
+    assert "farmland (1 flights, 3 meas) MAE@r 0.117 m" in out and "village (1 flights, 1 meas) MAE@r 0.500 m" in out
+
+
+def test_eval_flights_errors_round_trip(tmp_path, capsys):
+    """--errors-out then --pool-from gives the summary of the run itself;
+    a flight in two files counts once (the later file's)."""
+    import sys
+    from pathlib import Path
+
+    from clearance_engine.evaluation import FlightEvaluation
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    try:
+        import eval_flights
+    finally:
+        sys.path.pop(0)
+    a = [("farmland:survey:1", FlightEvaluation(support_errors_m=[0.1, float("nan")], clearance_errors_m=[0.2, 0.3]))]
+    b = [("farmland:survey:1", FlightEvaluation(support_errors_m=[0.3], clearance_errors_m=[0.4])),
+         ("village:survey:2", FlightEvaluation(support_errors_m=[-0.1], clearance_errors_m=[0.1]))]
+    eval_flights.save_errors(tmp_path / "a.json", a)
+    eval_flights.save_errors(tmp_path / "b.json", b)
+    assert eval_flights.main(["--pool-from", str(tmp_path / "a.json"), str(tmp_path / "b.json")]) == 0
+    out = capsys.readouterr().out
+    assert "pooled, 2 measurements: MAE@r 0.200 m" in out and "1 of 2 flights" in out
+    assert "(not: farmland:survey:1)" in out             # b.json's 0.3, not a.json's 0.1
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(SystemExit, match="bad.json: cannot read the errors file"):
+        eval_flights.main(["--pool-from", str(tmp_path / "bad.json")])
+
+
+def test_flight_bootstrap_resamples_whole_flights():
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    try:
+        from eval_flights import flight_bootstrap
+    finally:
+        sys.path.pop(0)
+    same = [np.array([0.1, 0.3])] * 5                    # identical flights: no spread between them
+    (lo, hi), (p_lo, p_hi) = flight_bootstrap(same, draws=200)
+    assert lo == pytest.approx(0.2) and hi == pytest.approx(0.2)
+    assert p_lo == pytest.approx(np.percentile([0.1, 0.3] * 5, 95)) == pytest.approx(p_hi)
+    # one bad flight among four good ones: the interval spans with and without it
+    mixed = [np.full(10, 0.1)] * 4 + [np.full(10, 0.6)]
+    (lo, hi), _ = flight_bootstrap(mixed, draws=2000)
+    assert lo < 0.2 < hi and 0.1 - 1e-9 <= lo and hi <= 0.6 + 1e-9
+    assert lo < 0.15                                      # some draws leave the bad flight out
