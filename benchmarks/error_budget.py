@@ -38,9 +38,6 @@ def main(argv=None) -> int:
     ap.add_argument("--db", type=Path, help="an existing findings store of this flight (else it is run)")
     args = ap.parse_args(argv)
 
-    from clearance_engine.corridor import load_corridor
-    from clearance_engine.evaluation import true_conductors, truth_foot
-    from clearance_engine.fixtures.world import build_world
     from clearance_engine.judge import JudgeParams
     from clearance_engine.onboard.run import run_flight
     from clearance_engine.store import FindingsStore
@@ -49,33 +46,59 @@ def main(argv=None) -> int:
     if db is None:
         db = Path(tempfile.mkdtemp()) / "findings.db"
         run_flight(args.flight, db)
-    corridor = load_corridor(args.flight / "corridor.yaml")
-    world = build_world(args.scene, args.seed)
     radius = JudgeParams().support_radius_m
+    with FindingsStore(db, create=False) as store:
+        parts = error_parts(args.flight, store, args.scene, args.seed, radius)
+    if parts is None:
+        print("no measurement with a clearance on a true conductor")
+        return 1
+    n = len(parts[0][1])
+    print(f"{args.flight.name}: {n} measurements with a clearance on a true conductor, "
+          f"support radius {radius:g} m")
+    print(f"{'part':<32} {'mean |e|':>9} {'p95 |e|':>9} {'mean':>8} {'median':>8}")
+    for name, e in parts:
+        e = e[np.isfinite(e)]
+        print(f"{name:<32} {np.abs(e).mean():>9.3f} {np.percentile(np.abs(e), 95):>9.3f} "
+              f"{e.mean():>+8.3f} {np.median(e):>+8.3f}")
+    return 0
+
+
+def error_parts(flight: Path, store, scene: str, seed: int, radius_m: float):
+    """[(part, (K,) array)] over the store's measurements with a clearance on a
+    true conductor, in store order (as `clearance eval flight` selects
+    them), or None without one. The second part, the error against the
+    judge's measurand at the measurement's foot taken from the scene's exact
+    surface, is what eval_flights.py reports as MAE@x."""
+    from clearance_engine.corridor import load_corridor
+    from clearance_engine.evaluation import true_conductors, truth_foot
+    from clearance_engine.fixtures.world import build_world
+
+    corridor = load_corridor(flight / "corridor.yaml")
+    world = build_world(scene, seed)
 
     def to_scene(points_world):          # corridor frame -> the scene's world frame
         lonlat = corridor.to_wgs84(points_world)
         return world.geodetic_to_world(lonlat[:, 1], lonlat[:, 0], lonlat[:, 2])
 
-    gt, true_pts, true_clear, _ = true_conductors(args.flight, corridor.to_world)
-    with FindingsStore(db, create=False) as store:
-        meas = store.measurements(None)
+    gt, true_pts, true_clear, _ = true_conductors(flight, corridor.to_world)
+    meas = store.measurements(None)
+    if not meas:
+        return None
     pts = np.array([[m["x"], m["y"], m["z"]] for m in meas], dtype=np.float64)
     clear = np.array([m["clearance_m"] for m in meas], dtype=np.float64)
     ground_alt = np.array([m["ground_alt_m"] for m in meas], dtype=np.float64)
     foot = truth_foot(pts, true_pts, gt)          # the true conductor point of each measurement
     ok = np.isfinite(clear) & (foot.dist_m <= 0.5)
     if not ok.any():
-        print("no measurement with a clearance on a true conductor")
-        return 1
+        return None
     meas_s = to_scene(pts[ok])
     true_s = to_scene(np.column_stack([foot.interpolate(true_pts[:, i]) for i in range(3)])[ok])
     ground_s = to_scene(np.column_stack([pts[ok, :2], ground_alt[ok]]))[:, 2]
-    top_true, _ = world.support_top(true_s, radius)
-    top_meas, _ = world.support_top(meas_s, radius)
+    top_true, _ = world.support_top(true_s, radius_m)
+    top_meas, _ = world.support_top(meas_s, radius_m)
 
     err = clear[ok] - foot.nearer(true_clear)[ok]          # as `clearance eval flight`
-    parts = [
+    return [
         ("total, against directly below", err),
         ("total, against the measurand", (meas_s[:, 2] - ground_s) - (true_s[:, 2] - top_true)),
         ("conductor height", meas_s[:, 2] - true_s[:, 2]),
@@ -84,14 +107,6 @@ def main(argv=None) -> int:
         ("plan shift (ground)", top_meas - top_true),
         ("ground (measured - measurand)", ground_s - top_meas),
     ]
-    print(f"{args.flight.name}: {int(ok.sum())} measurements with a clearance on a true conductor, "
-          f"support radius {radius:g} m")
-    print(f"{'part':<32} {'mean |e|':>9} {'p95 |e|':>9} {'mean':>8} {'median':>8}")
-    for name, e in parts:
-        e = e[np.isfinite(e)]
-        print(f"{name:<32} {np.abs(e).mean():>9.3f} {np.percentile(np.abs(e), 95):>9.3f} "
-              f"{e.mean():>+8.3f} {np.median(e):>+8.3f}")
-    return 0
 
 
 if __name__ == "__main__":

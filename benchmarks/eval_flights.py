@@ -19,8 +19,14 @@ MAE / p95 m: against the truth directly below (groundtruth/conductors.csv);
 MAE@r / p95@r: against the judge's measurand, the highest true surface within
 its support radius (groundtruth/support.csv; nan for a flight without it);
 f.safe@r: measurements judged safe where that surface breaks its class's rule
-(-1 without support.csv). Then each flight's status counts and per-stage
-latency. --learned: the chain with the learned backends.
+(-1 without support.csv); MAE@x / p95@x: against the same measurand taken
+from the scene's exact surface (error_budget.py; flights given as specs,
+whose scene and seed are known): support.csv samples it every 0.25 m along
+the conductor, and at a roof's eave or a crown's rim it jumps between two
+rows; safe o/r: the most a `safe` measurement's
+clearance was read long by either truth (negative: all read short; the
+rules' warning margin, 0.5 m up to 220 kV, is the headroom). Then each
+flight's status counts and per-stage latency. --learned: the chain with the learned backends.
 """
 from __future__ import annotations
 
@@ -53,8 +59,10 @@ def main(argv=None) -> int:
                     help="run nothing: pool the errors that earlier --errors-out runs wrote")
     args = ap.parse_args(argv)
     if args.pool_from:
-        print_pooled(load_errors(args.pool_from))
+        print_pooled(*load_errors(args.pool_from))
         return 0
+
+    import numpy as np
 
     from clearance_engine.corridor import load_corridor
     from clearance_engine.evaluation import evaluate_flight
@@ -63,17 +71,18 @@ def main(argv=None) -> int:
     from clearance_engine.onboard.pipeline import PipelineConfig
     from clearance_engine.onboard.run import keep_heap_warm, resolve_rules, run_flight
     from clearance_engine.store import FindingsStore
+    from error_budget import error_parts
 
     if not args.cold_heap:
         keep_heap_warm()                  # as `clearance onboard run` does
-    flights = [(Path(d).name, Path(d)) for d in args.dir]
+    flights = [(Path(d).name, Path(d), None) for d in args.dir]
     specs = args.specs or ([] if args.dir else list(DEFAULT))
     for spec in specs:
         scene, profile, seed = spec.split(":")
         t0 = time.perf_counter()
         path = cached_flight(scene, int(seed), profile, keyframes=args.keyframes)
         print(f"# {spec}: {path} ({time.perf_counter() - t0:.0f} s to render or find)", file=sys.stderr)
-        flights.append((spec, path))
+        flights.append((spec, path, (scene, int(seed))))
     options = {} if args.ground_scale is None else {"ground_scale": args.ground_scale}
     options |= numeric_fields(args.set, PipelineConfig, "--set")
     if args.learned:
@@ -82,28 +91,33 @@ def main(argv=None) -> int:
     judge_params = JudgeParams(**numeric_fields(args.judge, JudgeParams, "--judge"))
 
     head = (f"{'flight':<26} {'meas':>5} {'w/clr':>5} {'on-cond%':>8} {'MAE m':>6} {'p95 m':>6} "
-            f"{'bias m':>7} {'MAE@r m':>7} {'p95@r m':>7} {'violating':>9} {'confirmed':>9} {'suspected':>9} {'false trk':>9} {'false safe':>10} {'f.safe@r':>8} "
-            f"{'safe near':>9} {'s/frame':>7}")
+            f"{'bias m':>7} {'MAE@r m':>7} {'p95@r m':>7} {'MAE@x m':>7} {'p95@x m':>7} {'violating':>9} {'confirmed':>9} {'suspected':>9} {'false trk':>9} {'false safe':>10} {'f.safe@r':>8} "
+            f"{'safe near':>9} {'safe o/r':>8} {'s/frame':>7}")
     print(head)
-    stages, evaluated = [], []
-    for name, path in flights:
+    stages, evaluated, exact = [], [], {}
+    for name, path, world in flights:
         with tempfile.TemporaryDirectory() as tmp:
             db = Path(tmp) / "findings.db"
             summary = run_flight(path, db, config=config, judge_params=judge_params)
             with FindingsStore(db, create=False) as store:
                 ev = evaluate_flight(path, store, resolve_rules(load_corridor(path / "corridor.yaml")))
+                parts = None if world is None else error_parts(path, store, *world, judge_params.support_radius_m)
+        ex = np.abs(parts[1][1]) if parts else np.array([np.nan])
+        if parts:
+            exact[name] = parts[1][1].tolist()
         lat = summary.total_latency_s.get("median", float("nan"))
         print(f"{name:<26} {ev.measurements:>5} {ev.with_clearance:>5} {ev.on_true_conductor_pct:>8.1f} "
               f"{ev.clearance_mae_m:>6.3f} {ev.clearance_p95_m:>6.3f} {ev.clearance_bias_m:>+7.3f} "
-              f"{ev.support_mae_m:>7.3f} {ev.support_p95_m:>7.3f} "
+              f"{ev.support_mae_m:>7.3f} {ev.support_p95_m:>7.3f} {ex.mean():>7.3f} {np.percentile(ex, 95):>7.3f} "
               f"{len(ev.violating_obstacles):>9} {len(ev.found_confirmed):>9} {len(ev.found_suspected):>9} "
               f"{len(ev.false_tracks):>9} "
-              f"{ev.false_safe:>10} {ev.false_safe_support:>8} {ev.safe_near_violation:>9} {lat:>7.2f}", flush=True)
+              f"{ev.false_safe:>10} {ev.false_safe_support:>8} {ev.safe_near_violation:>9} "
+              f"{ev.safe_overread_max_m:>+8.2f} {lat:>7.2f}", flush=True)
         stages.append((name, summary.stage_latency_s, summary.status_counts))
         evaluated.append((name, ev))
-    print_pooled(evaluated)
+    print_pooled(evaluated, exact)
     if args.errors_out:
-        save_errors(args.errors_out, evaluated)
+        save_errors(args.errors_out, evaluated, exact)
     print("\nstatus counts (violation / warning / safe / unverified)")
     for name, _, counts in stages:
         print(f"{name:<26} " + " / ".join(str(counts[k]) for k in ("violation", "warning", "safe", "unverified")))
@@ -113,37 +127,60 @@ def main(argv=None) -> int:
     return 0
 
 
-def print_pooled(evaluated, mae_target_m: float = 0.15, p95_target_m: float = 0.4) -> None:
+def print_pooled(evaluated, exact: dict | None = None, mae_target_m: float = 0.15,
+                 p95_target_m: float = 0.4) -> None:
     """Which flights with a clearance meet both error targets against the
-    measurand, and the errors of all their measurements pooled."""
+    measurand, and the errors of all their measurements pooled: first by
+    groundtruth/support.csv (MAE@r), then, where ``exact`` gives a flight's
+    errors against the scene's exact measurand (error_budget.error_parts),
+    by that (MAE@x)."""
     import numpy as np
 
     scored = [(name, np.asarray(ev.support_errors_m, dtype=np.float64)) for name, ev in evaluated]
+    if not _summary("the measurand (support.csv)", "@r", scored, mae_target_m, p95_target_m):
+        return
+    plumb = np.abs(np.concatenate([np.asarray(ev.clearance_errors_m, dtype=np.float64) for _, ev in evaluated]))
+    print(f"against the truth directly below: MAE {plumb.mean():.3f} m, p95 {np.percentile(plumb, 95):.3f} m")
+    overread = [ev.safe_overread_max_m for _, ev in evaluated if np.isfinite(ev.safe_overread_max_m)]
+    if overread:
+        print(f"safe measurements with a clearance: read long at most {max(overread):+.3f} m by either truth, "
+              f"{sum(ev.safe_over_margin for _, ev in evaluated)} by more than their warning margin "
+              f"({len(overread)} flights with one)")
+    if exact:
+        _summary("the exact measurand (the scene's surface)", "@x",
+                 [(name, np.asarray(exact[name], dtype=np.float64)) for name, _ in evaluated if name in exact],
+                 mae_target_m, p95_target_m)
+
+
+def _summary(what: str, tag: str, scored, mae_target_m: float, p95_target_m: float) -> bool:
+    """Print one yardstick's summary; False when no flight has an error."""
+    import numpy as np
+
     scored = [(name, e[np.isfinite(e)]) for name, e in scored]
     scored = [(name, e) for name, e in scored if e.size]
     if not scored:
-        return
+        return False
     miss = [name for name, e in scored
             if not (np.abs(e).mean() <= mae_target_m and np.percentile(np.abs(e), 95) <= p95_target_m)]
     pooled = np.abs(np.concatenate([e for _, e in scored]))
-    plumb = np.abs(np.concatenate([np.asarray(ev.clearance_errors_m, dtype=np.float64) for _, ev in evaluated]))
-    print(f"\nagainst the measurand: {len(scored) - len(miss)} of {len(scored)} flights with a clearance meet "
+    print(f"\nagainst {what}: {len(scored) - len(miss)} of {len(scored)} flights with a clearance meet "
           f"MAE <= {mae_target_m:g} m and p95 <= {p95_target_m:g} m" + (f" (not: {', '.join(miss)})" if miss else ""))
-    print(f"pooled, {pooled.size} measurements: MAE@r {pooled.mean():.3f} m, p95@r {np.percentile(pooled, 95):.3f} m; "
-          f"against the truth directly below MAE {plumb.mean():.3f} m, p95 {np.percentile(plumb, 95):.3f} m")
+    print(f"pooled, {pooled.size} measurements: MAE{tag} {pooled.mean():.3f} m, "
+          f"p95{tag} {np.percentile(pooled, 95):.3f} m")
     mae_ci, p95_ci = flight_bootstrap([np.abs(e) for _, e in scored])
-    print(f"95 % interval, flights resampled ({len(scored)} flights): MAE@r {mae_ci[0]:.3f}-{mae_ci[1]:.3f} m, "
-          f"p95@r {p95_ci[0]:.3f}-{p95_ci[1]:.3f} m")
+    print(f"95 % interval, flights resampled ({len(scored)} flights): MAE{tag} {mae_ci[0]:.3f}-{mae_ci[1]:.3f} m, "
+          f"p95{tag} {p95_ci[0]:.3f}-{p95_ci[1]:.3f} m")
     by_scene: dict[str, list] = {}
     for name, e in scored:
         by_scene.setdefault(name.split(":")[0], []).append(np.abs(e))
     if len(by_scene) > 1:
         print("pooled per scene: " + "; ".join(
-            f"{scene} ({len(es)} flights, {sum(x.size for x in es)} meas) MAE@r {np.concatenate(es).mean():.3f} m, "
-            f"p95@r {np.percentile(np.concatenate(es), 95):.3f} m" for scene, es in sorted(by_scene.items())))
+            f"{scene} ({len(es)} flights, {sum(x.size for x in es)} meas) MAE{tag} {np.concatenate(es).mean():.3f} m, "
+            f"p95{tag} {np.percentile(np.concatenate(es), 95):.3f} m" for scene, es in sorted(by_scene.items())))
+    return True
 
 
-def save_errors(path: Path, evaluated) -> None:
+def save_errors(path: Path, evaluated, exact: dict | None = None) -> None:
     """Per flight, the per-measurement errors print_pooled needs (NaN as null)."""
     import json
     import math
@@ -152,18 +189,22 @@ def save_errors(path: Path, evaluated) -> None:
         return [x if math.isfinite(x) else None for x in map(float, xs)]
 
     path.write_text(json.dumps({name: {"support_errors_m": clean(ev.support_errors_m),
-                                       "clearance_errors_m": clean(ev.clearance_errors_m)}
+                                       "clearance_errors_m": clean(ev.clearance_errors_m),
+                                       "safe_overread_max_m": clean([ev.safe_overread_max_m])[0],
+                                       "safe_over_margin": ev.safe_over_margin,
+                                       "exact_errors_m": clean((exact or {}).get(name, []))}
                                 for name, ev in evaluated}, indent=1))
 
 
-def load_errors(paths) -> list:
-    """(name, FlightEvaluation) pairs from save_errors files; a flight named in
-    several files is taken from the last."""
+def load_errors(paths) -> tuple[list, dict]:
+    """(name, FlightEvaluation) pairs and {name: exact errors} from save_errors
+    files; a flight named in several files is taken from the last."""
     import json
 
     from clearance_engine.evaluation import FlightEvaluation
 
     flights: dict = {}
+    exact: dict = {}
     for path in paths:
         try:
             doc = json.loads(Path(path).read_text())
@@ -173,8 +214,13 @@ def load_errors(paths) -> list:
             nan = float("nan")
             flights[name] = FlightEvaluation(
                 support_errors_m=[nan if x is None else x for x in errs["support_errors_m"]],
-                clearance_errors_m=[nan if x is None else x for x in errs["clearance_errors_m"]])
-    return list(flights.items())
+                clearance_errors_m=[nan if x is None else x for x in errs["clearance_errors_m"]],
+                safe_overread_max_m=nan if errs.get("safe_overread_max_m") is None else errs["safe_overread_max_m"],
+                safe_over_margin=int(errs.get("safe_over_margin", 0)))
+            exact.pop(name, None)
+            if errs.get("exact_errors_m"):
+                exact[name] = [nan if x is None else x for x in errs["exact_errors_m"]]
+    return list(flights.items()), exact
 
 
 def flight_bootstrap(abs_errors_per_flight: list, draws: int = 2000, seed: int = 0

@@ -64,6 +64,12 @@ class FlightEvaluation:
     # safe where the highest true surface within the support radius breaks its rule
     false_safe_support: int = -1          # -1: no support.csv
     safe_near_violation: int = 0
+    # over `safe` measurements with a clearance on a true conductor: the most
+    # the clearance was read long by either truth (negative: every one read
+    # short), and how many were read long by more than their rule's warning
+    # margin, the headroom that keeps an over-read from becoming a false safe
+    safe_overread_max_m: float = float("nan")
+    safe_over_margin: int = 0
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -121,18 +127,26 @@ def evaluate_flight(flight_dir, store, ruleset=None, *, on_conductor_m: float = 
             # highest surface within the radius varies smoothly along the
             # line and is interpolated.
             err = clear[ok] - foot.nearer(true_clear)[ok]
+            overread = err.copy()
             ev.clearance_mae_m = float(np.abs(err).mean())
             ev.clearance_p95_m = float(np.percentile(np.abs(err), 95))
             ev.clearance_bias_m = float(err.mean())
             ev.clearance_errors_m = err.tolist()
             if support is not None:
                 err_s = clear[ok] - foot.interpolate(support)[ok]
+                overread = np.fmax(overread, err_s)          # NaN measurand: the plumb error
                 ev.support_errors_m = err_s.tolist()
                 err_s = err_s[np.isfinite(err_s)]
                 if err_s.size:
                     ev.support_mae_m = float(np.abs(err_s).mean())
                     ev.support_p95_m = float(np.percentile(np.abs(err_s), 95))
                     ev.support_bias_m = float(err_s.mean())
+            safe_ok = status[ok] == SAFE
+            if safe_ok.any():
+                margin = np.array([np.nan if m["margin_m"] is None else m["margin_m"] for m in meas],
+                                  dtype=np.float64)[ok][safe_ok]
+                ev.safe_overread_max_m = float(overread[safe_ok].max())
+                ev.safe_over_margin = int(np.count_nonzero(overread[safe_ok] > np.nan_to_num(margin, nan=0.0)))
         if ruleset is not None:
             # strict: a safe between a breaking row and another is false
             ev.false_safe = int(np.count_nonzero(on & foot.either(breaking) & (status == SAFE)))
@@ -339,5 +353,8 @@ def format_evaluation(ev: FlightEvaluation) -> str:
         f"{ev.support_radius_m:g} m breaks its rule)" if ev.false_safe_support >= 0
         else "  by the measurand  (no groundtruth/support.csv)",
         f"safe near violation {ev.safe_near_violation} (measurements within 2 m of a violating obstacle)",
+        f"safe, read long     at most {ev.safe_overread_max_m:+.3f} m by either truth; {ev.safe_over_margin} "
+        f"by more than their warning margin" if np.isfinite(ev.safe_overread_max_m)
+        else "safe, read long     (no safe measurement with a clearance)",
     ]
     return "\n".join(lines)

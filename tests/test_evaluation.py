@@ -180,6 +180,7 @@ def test_eval_flight_scores_the_judges_measurand_when_support_truth_exists(repo_
         assert np.mean(ev.support_errors_m) == pytest.approx(ev.support_bias_m)
         assert ev.clearance_bias_m < 0.0
         assert ev.false_safe == 0 and ev.false_safe_support == 0     # nothing judged safe
+        assert np.isnan(ev.safe_overread_max_m) and ev.safe_over_margin == 0
     with FindingsStore(tmp_path / "empty.db") as store:        # a run that measured nothing
         store.open_run(manifest)
         ev = evaluate_flight(flight, store, rs)
@@ -203,6 +204,11 @@ def test_eval_flight_scores_the_judges_measurand_when_support_truth_exists(repo_
         assert breaks[-1] and ev.false_safe_support == sum(breaks)
         assert ev.false_safe == sum(plumb[i] < _threshold(rs, rows[i][6]) for i in pick)
         assert "by the measurand  " in format_evaluation(ev)
+        # the altered row reads long by its clearance less 1 m against the
+        # measurand, far past the 0.5 m margin; the others not at all
+        assert ev.safe_overread_max_m == pytest.approx(within[pick[-1]] - 1.0, abs=1e-3)
+        assert ev.safe_over_margin == 1
+        assert f"at most {within[pick[-1]] - 1.0:+.3f} m by either truth; 1 by more" in format_evaluation(ev)
     with FindingsStore(tmp_path / "f.db", create=False) as store:
         # rows that do not follow conductors.csv are refused, naming the file
         text = (flight / "groundtruth" / "support.csv").read_text().splitlines()
@@ -311,14 +317,22 @@ def test_eval_flights_errors_round_trip(tmp_path, capsys):
     finally:
         sys.path.pop(0)
     a = [("farmland:survey:1", FlightEvaluation(support_errors_m=[0.1, float("nan")], clearance_errors_m=[0.2, 0.3]))]
-    b = [("farmland:survey:1", FlightEvaluation(support_errors_m=[0.3], clearance_errors_m=[0.4])),
+    b = [("farmland:survey:1", FlightEvaluation(support_errors_m=[0.3], clearance_errors_m=[0.4],
+                                                safe_overread_max_m=0.4, safe_over_margin=0)),
          ("village:survey:2", FlightEvaluation(support_errors_m=[-0.1], clearance_errors_m=[0.1]))]
-    eval_flights.save_errors(tmp_path / "a.json", a)
+    eval_flights.save_errors(tmp_path / "a.json", a, {"farmland:survey:1": [0.05, -0.05]})
     eval_flights.save_errors(tmp_path / "b.json", b)
     assert eval_flights.main(["--pool-from", str(tmp_path / "a.json"), str(tmp_path / "b.json")]) == 0
     out = capsys.readouterr().out
     assert "pooled, 2 measurements: MAE@r 0.200 m" in out and "1 of 2 flights" in out
     assert "(not: farmland:survey:1)" in out             # b.json's 0.3, not a.json's 0.1
+    assert "read long at most +0.400 m by either truth, 0 by more than their warning margin (1 flights" in out
+    assert "against the exact measurand" not in out      # b.json's farmland:survey:1 has none
+    eval_flights.save_errors(tmp_path / "c.json", b[1:], {"village:survey:2": [-0.3, 0.1]})
+    assert eval_flights.main(["--pool-from", str(tmp_path / "a.json"), str(tmp_path / "c.json")]) == 0
+    out = capsys.readouterr().out
+    assert "against the exact measurand (the scene's surface): 1 of 2 flights" in out
+    assert "pooled, 4 measurements: MAE@x 0.125 m" in out and "(not: village:survey:2)" in out
     (tmp_path / "bad.json").write_text("{")
     with pytest.raises(SystemExit, match="bad.json: cannot read the errors file"):
         eval_flights.main(["--pool-from", str(tmp_path / "bad.json")])
