@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+import shapely
 
 from clearance_engine import backends as bk
 from clearance_engine import geometry as geom
@@ -227,6 +228,8 @@ class Pipeline:
         self.detector = reg.create(bk.LINE_DETECTOR, config.line_detector)
         self._detect_rows = _takes(self.detector.detect, "rows")
         self.line3d = reg.create(bk.LINE_RECONSTRUCTOR, config.line_reconstructor)
+        self._line_along = _takes(getattr(self.line3d, "reconstruct_lines", None), "along_cam")
+        self._design_dirs = design_directions(corridor)
         self.segmenter = reg.create(bk.GROUND_SEGMENTER, config.ground_segmenter)
         self.ground3d = reg.create(bk.GROUND_RECONSTRUCTOR, config.ground_reconstructor,
                                    **config.ground_options)
@@ -314,6 +317,23 @@ class Pipeline:
         return GroundView.from_pinhole(camera_world, lambda p: self.rect_to_world(k, pose, p),
                                        r.focal_px, r.cx_px, r.cy_px, shape)
 
+    def _along_rect(self, k: int, pose, reach_m: float = 500.0) -> np.ndarray | None:
+        """(K, 3) the plan chords of the design conductors whose span passes
+        within ``reach_m`` (plan) of pair k's camera, as directions in its
+        rectified frame, for the line reconstructor's direction prior; None
+        without design conductors or none near."""
+        spans, dirs = self._design_dirs
+        if not len(dirs):
+            return None
+        cam = self.rect_to_world(k, pose, np.zeros((1, 3)))[0]
+        near = np.array([sp.line.distance(shapely.Point(cam[0], cam[1])) <= reach_m for sp in spans])
+        if not near.any():
+            return None
+        ends = np.vstack([cam, cam[None, :] + 10.0 * np.column_stack([dirs[near], np.zeros(int(near.sum()))])])
+        rect = self.world_to_rect(k, pose, ends)
+        along = rect[1:] - rect[0]
+        return along / np.linalg.norm(along, axis=1, keepdims=True)
+
     def _up_rect(self, k: int, pose) -> np.ndarray:
         up_body = geom.ned_to_body(pose.q_body_to_ned, np.array([[0.0, 0.0, -1.0]]))
         R = geom.invert_transform(self.rect[k].T_imu_rect)[:3, :3]
@@ -348,10 +368,11 @@ class Pipeline:
             t0 = time.perf_counter()
             sig = (cfg.profile_centre_px, cfg.profile_surround_px)
             prof_l, prof_r = self._both(cross_profile, (lr, cl_l, *sig), (rr, cl_r, *sig))
+            pose = self._pose(fs, k)
             pts, line_id, keep, coarse = reconstruct_lines(
-                self.line3d, self.rect[k], self._up_rect(k, self._pose(fs, k)), (cl_l, cl_r),
+                self.line3d, self.rect[k], self._up_rect(k, pose), (cl_l, cl_r),
                 (prof_l, prof_r), (prob_l, prob_r), cfg.conductor_step_m, cfg.min_line_points,
-                cfg.max_line_sigma_m)
+                cfg.max_line_sigma_m, along_rect=self._along_rect(k, pose) if self._line_along else None)
             t["line_3d"] += time.perf_counter() - t0
             if keep.any():
                 world = self.rect_to_world(k, self._pose(fs, k), pts[keep])
@@ -541,6 +562,26 @@ class Pipeline:
                 if angle_deg > cfg.line_direction_allowance_deg + 3.0 * sigma_dir_deg:
                     keep[sel] = False
         return keep
+
+
+def design_directions(corridor) -> tuple[list, np.ndarray]:
+    """(the span of each, (C, 2) unit plan chord of each design conductor),
+    one row per distinct direction of a span (conductors of one span differ
+    only by their attachment offsets: a few hundredths of a degree)."""
+    spans, dirs = [], []
+    for c in corridor.conductors:
+        ends = c.points_world(np.array([0.0, c.span_length_m]))[:, :2]
+        d = ends[1] - ends[0]
+        n = float(np.linalg.norm(d))
+        if not (n > 0 and np.isfinite(n)):
+            continue
+        d = d / n
+        sp = corridor.span(c.span_id)
+        if any(s is sp and float(abs(np.dot(d, e))) > math.cos(math.radians(0.1)) for s, e in zip(spans, dirs)):
+            continue
+        spans.append(sp)
+        dirs.append(d)
+    return spans, np.array(dirs, dtype=np.float64).reshape(-1, 2)
 
 
 def design_angle(corridor, points_world: np.ndarray, plan_by_conductor_m: np.ndarray,
@@ -762,7 +803,7 @@ def _bgr(image: np.ndarray) -> np.ndarray:
 
 
 def reconstruct_lines(line3d, calibration, up_rect, centrelines, profiles, bands, step_m: float,
-                      min_points: int, max_sigma_m: float = math.inf
+                      min_points: int, max_sigma_m: float = math.inf, along_rect: np.ndarray | None = None
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Conductor points (rectified camera frame), line ids and the mask of
     lines with at least ``min_points`` points, from one pair's centrelines
@@ -777,17 +818,18 @@ def reconstruct_lines(line3d, calibration, up_rect, centrelines, profiles, bands
     start frame: 76 -> 499 row crossings, 0 -> 2 lines). Band-centred lines
     are 0.7-1.5 m off (the reason for the profile, measured on rendered
     frames): good enough to steer by, with the design keep-out, not to
-    measure a clearance from."""
+    measure a clearance from. ``along_rect``: the design conductors' plan
+    directions for a reconstructor that takes ``along_cam`` (Pipeline._along_rect)."""
     cl_l, cl_r = centrelines
-    pts, line_id, sigma = _reconstruct(line3d, cl_l, cl_r, calibration, *profiles, up_rect, step_m)
+    pts, line_id, sigma = _reconstruct(line3d, cl_l, cl_r, calibration, *profiles, up_rect, step_m, along_rect)
     keep = _big_lines(line_id, min_points)
     if not keep.any() and np.any(cl_l) and np.any(cl_r):
-        pts, line_id, sigma = _reconstruct(line3d, cl_l, cl_r, calibration, *bands, up_rect, step_m)
+        pts, line_id, sigma = _reconstruct(line3d, cl_l, cl_r, calibration, *bands, up_rect, step_m, along_rect)
         return pts, line_id, _big_lines(line_id, min_points), np.ones(len(pts), dtype=bool)
     return pts, line_id, keep, sigma > max_sigma_m
 
 
-def _reconstruct(line3d, cl_l, cl_r, calibration, prob_l, prob_r, up_rect, step_m):
+def _reconstruct(line3d, cl_l, cl_r, calibration, prob_l, prob_r, up_rect, step_m, along_rect=None):
     """Conductor points, line ids and each point's depth uncertainty (m,
     1 sigma: its line's median; NaN when the backend gives none) from the
     line reconstructor.
@@ -796,7 +838,8 @@ def _reconstruct(line3d, cl_l, cl_r, calibration, prob_l, prob_r, up_rect, step_
     fitted catenary: triangulated rows scatter along the viewing ray, the
     fit averages that out."""
     if hasattr(line3d, "reconstruct_lines"):
-        res = line3d.reconstruct_lines(cl_l, cl_r, calibration, prob_l, prob_r, up_rect)
+        extra = {} if along_rect is None else {"along_cam": along_rect}
+        res = line3d.reconstruct_lines(cl_l, cl_r, calibration, prob_l, prob_r, up_rect, **extra)
         if res.lines:
             pts, ids, sig = [], [], []
             for ln in res.lines:

@@ -36,7 +36,11 @@ image and at depth ``Z = f B / d``).
    the curve, then iteratively reweighted least squares): disparity
    continuity along the line. The model is exact for a conductor lying in
    a plane: ``d = a x + b y + c``, or with ``up_cam`` the vertical plane
-   (two parameters, see ``_model_basis``). Models are extracted one after
+   (two parameters, see ``_model_basis``; with ``along_cam``, the span
+   directions the towers fix, the plane's azimuth is drawn towards the
+   nearest within ``direction_gate_deg``, sigma ``direction_prior_deg``:
+   on one frame's few metres of line it is the model's weakest parameter,
+   see ``_solve``). Models are extracted one after
    another with the tight gate; models that interleave along the curve are
    one conductor whose centres wander more than their sigma (the same two
    curves cannot match at two depths on alternate rows) and are refitted as
@@ -141,6 +145,20 @@ class EpipolarParams:
                             on another's catenary (else 3 sigma_Z).
     fit_nsigma, fit_floor_m: catenary outliers: residual over fit_nsigma
                             robust sigmas (at least fit_floor_m).
+    direction_prior_deg:    with ``up_cam`` and ``along_cam``: a disparity
+                            model's vertical plane is drawn towards the
+                            nearest given span direction with this sigma
+                            (the towers fix a conductor's plan chord; wind
+                            turns it by up to ~3 deg at a span's end, see
+                            PipelineConfig.line_direction_allowance_deg).
+                            On one frame's 10 m of line the plane's azimuth
+                            is the model's weakest parameter: its error
+                            tilts the heights along the line (riverhill
+                            survey s72: -0.21..+0.13 m over one line).
+                            0 disables.
+    direction_gate_deg:     ... only when the free fit lies within this
+                            angle of that direction (another span's line,
+                            or a wrong pairing, keeps its own).
     """
 
     min_length_frac: float = 0.05
@@ -169,6 +187,8 @@ class EpipolarParams:
     merge_tol_m: float = 0.25
     fit_nsigma: float = 3.5
     fit_floor_m: float = 0.03
+    direction_prior_deg: float = 2.0
+    direction_gate_deg: float = 10.0
 
 
 # --------------------------------------------------------------------------
@@ -293,23 +313,27 @@ class EpipolarLineReconstructor:
             raise PluginError("epipolar line reconstructor: need 0 < min_depth_m < max_depth_m")
         if not (0 <= p.min_crossing_angle_deg < 90):
             raise PluginError("epipolar line reconstructor: min_crossing_angle_deg in [0, 90)")
+        if not (p.direction_prior_deg >= 0 and 0 < p.direction_gate_deg < 90):
+            raise PluginError("epipolar line reconstructor: need direction_prior_deg >= 0 and "
+                              "direction_gate_deg in (0, 90)")
 
     # the LineReconstructor protocol
     def reconstruct(self, centreline_left: np.ndarray, centreline_right: np.ndarray,
                     calibration, prob_left: np.ndarray | None = None,
                     prob_right: np.ndarray | None = None,
-                    up_cam: np.ndarray | None = None) -> np.ndarray:
+                    up_cam: np.ndarray | None = None, along_cam: np.ndarray | None = None) -> np.ndarray:
         """Conductor points only: ``reconstruct_lines(...).points_cam``.
 
         :returns: (N, 3) float64, m, rectified left camera frame.
         """
         return self.reconstruct_lines(centreline_left, centreline_right, calibration,
-                                      prob_left, prob_right, up_cam).points_cam
+                                      prob_left, prob_right, up_cam, along_cam).points_cam
 
     def reconstruct_lines(self, centreline_left: np.ndarray, centreline_right: np.ndarray,
                           calibration, prob_left: np.ndarray | None = None,
                           prob_right: np.ndarray | None = None,
-                          up_cam: np.ndarray | None = None) -> LineReconstruction:
+                          up_cam: np.ndarray | None = None,
+                          along_cam: np.ndarray | None = None) -> LineReconstruction:
         """Match, triangulate, separate and fit the conductors of one pair.
 
         :param centreline_left: (H, W) bool, left rectified centrelines.
@@ -322,6 +346,10 @@ class EpipolarLineReconstructor:
         :param up_cam: (3,) float64 or None, world up as a unit vector in the
             rectified left camera frame (from rig + pose); None fits each
             conductor in its plane of best fit.
+        :param along_cam: (K, 3) float64 or None, the plan directions of the
+            design conductors in view (the span chords), same frame; with
+            ``up_cam`` each disparity model's plane is drawn towards the
+            nearest (``EpipolarParams.direction_prior_deg``).
         :returns: LineReconstruction (points never NaN; unmatched rows are
             left out).
         """
@@ -344,6 +372,9 @@ class EpipolarLineReconstructor:
             if not (nrm > 0 and math.isfinite(nrm)):
                 raise PluginError("epipolar line reconstructor: up_cam must be a finite non-zero vector")
             up = up / nrm
+        prior = None
+        if along_cam is not None and up is not None and p.direction_prior_deg > 0:
+            prior = _direction_prior(check_shape(along_cam, ["K", 3], "along_cam"), up, p)
 
         min_len = p.min_length_frac * left.shape[1]
         curves_l = _curves(left, pl, min_len, p)
@@ -352,9 +383,9 @@ class EpipolarLineReconstructor:
         xr = _crossings(curves_r, p, left.shape)
         stats = {"curves_left": len(curves_l), "curves_right": len(curves_r),
                  "crossings_left": len(xl["row"]), "crossings_right": len(xr["row"])}
-        matches, mstats = _match(xl, xr, f * b, p, (f, cx, cy, up))
+        matches, mstats = _match(xl, xr, f * b, p, (f, cx, cy, up, prior))
         stats.update(mstats)
-        return _triangulate_and_fit(matches, xl, f, cx, cy, b, up, p, stats)
+        return _triangulate_and_fit(matches, xl, f, cx, cy, b, up, p, stats, prior)
 
 
 # --------------------------------------------------------------------------
@@ -770,16 +801,61 @@ def _model_basis(x, y, geom):
     (``e1, e2`` spanning the horizontal). The third column is zero then, and
     the model has the two degrees of freedom the geometry allows, which also
     removes the affine model's freedom along a straight line's image."""
-    f, cx, cy, up = geom
+    f, cx, cy, up = geom[:4]
     if up is None:
         return np.column_stack([(x - cx) / f, (y - cy) / f, np.ones(len(x))])
     r = np.column_stack([(x - cx) / f, (y - cy) / f, np.ones(len(x))])
+    e1, e2 = _horizontal_basis(up)
+    return np.column_stack([r @ e1, r @ e2, np.zeros(len(x))])
+
+
+def _horizontal_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors spanning the plane normal to ``up`` (the model's weights)."""
     e1 = np.array([0.0, 0.0, 1.0]) - up[2] * up
     if np.linalg.norm(e1) < 1e-6:                     # looking straight down
         e1 = np.array([1.0, 0.0, 0.0]) - up[0] * up
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(up, e1)
-    return np.column_stack([r @ e1, r @ e2, np.zeros(len(x))])
+    return e1, np.cross(up, e1)
+
+
+def _direction_prior(along_cam: np.ndarray, up: np.ndarray, p: EpipolarParams):
+    """(T, sigma_rad, sin_gate) for :func:`_solve`: row k of T (K, 3) holds
+    the horizontal span direction t_k in the model's weights (``e1 . t``,
+    ``e2 . t``, 0). The model's plane normal is ``w1 e1 + w2 e2``, so the
+    plane contains t_k exactly when ``T_k . w = 0``, and ``T_k . w / |w|``
+    is the sine of its turn away from t_k. None when no direction is
+    usable (vertical, or not finite)."""
+    e1, e2 = _horizontal_basis(up)
+    t = np.asarray(along_cam, dtype=np.float64)
+    t = t - np.outer(t @ up, up)
+    nrm = np.linalg.norm(t, axis=1)
+    ok = np.isfinite(nrm) & (nrm > 1e-6)
+    if not ok.any():
+        return None
+    t = t[ok] / nrm[ok, None]
+    T = np.column_stack([t @ e1, t @ e2, np.zeros(len(t))])
+    return T, math.radians(p.direction_prior_deg), math.sin(math.radians(p.direction_gate_deg))
+
+
+def _solve(Aw: np.ndarray, dw: np.ndarray, prior):
+    """Weighted least squares of the disparity model (rows already scaled by
+    1 / sigma), then, with a ``prior`` whose nearest direction is within its
+    gate, again with that direction as one more observation: the plane's
+    turn away from it is 0 +- sigma. Returns the model's weights."""
+    coef, *_ = np.linalg.lstsq(Aw, dw, rcond=1e-10)
+    if prior is None:
+        return coef
+    T, sigma, sin_gate = prior
+    n = math.hypot(coef[0], coef[1])
+    if not n > 0:
+        return coef
+    dev = np.abs(T @ coef) / n
+    k = int(np.argmin(dev))
+    if dev[k] > sin_gate:
+        return coef
+    row = T[k] / (n * sigma)
+    coef, *_ = np.linalg.lstsq(np.vstack([Aw, row]), np.append(dw, 0.0), rcond=1e-10)
+    return coef
 
 
 def _fit_pair(xl, xr, il, ir, fb, p: EpipolarParams, rng, geom, max_models: int = 8) -> list[_Cand]:
@@ -795,6 +871,7 @@ def _fit_pair(xl, xr, il, ir, fb, p: EpipolarParams, rng, geom, max_models: int 
     depths in one view (collinear there, apart in the other) yields one
     model each."""
     d = xl["x"][il] - xr["x"][ir]
+    prior = geom[4] if len(geom) > 4 else None
     dmin, dmax = fb / p.max_depth_m, fb / p.min_depth_m
     keep = (d >= dmin) & (d <= dmax)
     il, ir, d = il[keep], ir[keep], d[keep]
@@ -810,7 +887,7 @@ def _fit_pair(xl, xr, il, ir, fb, p: EpipolarParams, rng, geom, max_models: int 
         idx = np.flatnonzero(avail)
         if len(np.unique(xl["row"][il[idx]])) < p.min_match_rows:
             break
-        found = _one_model(d, t, tol, sd, A, idx, p, rng, theta, widen=False)
+        found = _one_model(d, t, tol, sd, A, idx, p, rng, theta, widen=False, prior=prior)
         if found is None or len(found[0]) < p.min_match_rows:
             break
         models.append(found[0])
@@ -838,7 +915,7 @@ def _fit_pair(xl, xr, il, ir, fb, p: EpipolarParams, rng, geom, max_models: int 
         span = np.flatnonzero((t >= lo) & (t <= hi))
         n_rows = len(np.unique(xl["row"][il[span]]))
         found = _one_model(d, t, tol, sd, A, span, p, rng, theta, widen=True,
-                           start=np.isin(span, members))
+                           start=np.isin(span, members), prior=prior)
         if found is None:
             continue
         sel, model, res, sig_m = found
@@ -859,7 +936,7 @@ def _fit_pair(xl, xr, il, ir, fb, p: EpipolarParams, rng, geom, max_models: int 
 
 
 def _one_model(d, t, tol, sd, A, idx, p: EpipolarParams, rng, theta, widen: bool,
-               start: np.ndarray | None = None):
+               start: np.ndarray | None = None, prior=None):
     """The planar model (:func:`_model_basis`) by reweighted least squares
     over ``idx``, started from ``start`` (bool over idx) or else from a
     2-point RANSAC on d(t) (smooth along the curve).
@@ -868,8 +945,8 @@ def _one_model(d, t, tol, sd, A, idx, p: EpipolarParams, rng, theta, widen: bool
     (at most ``max_model_scale_px``): centres that wander smoothly across
     the line by a fraction of a pixel, an error the local fit cannot see and
     the crossing angle multiplies, but that the model over the whole curve
-    averages. Returns (selected indices, model disparities, |residuals|,
-    model sigmas) or None."""
+    averages. ``prior``: the span directions (:func:`_solve`). Returns
+    (selected indices, model disparities, |residuals|, model sigmas) or None."""
     m = len(idx)
     dd, tt, tl = d[idx], t[idx], tol[idx]
     if start is None:
@@ -889,7 +966,7 @@ def _one_model(d, t, tol, sd, A, idx, p: EpipolarParams, rng, theta, widen: bool
         if inl.sum() < 3:
             return None
         w = 1.0 / sdi[inl]
-        coef, *_ = np.linalg.lstsq(Ai[inl] * w[:, None], dd[inl] * w, rcond=1e-10)
+        coef = _solve(Ai[inl] * w[:, None], dd[inl] * w, prior)
         model = Ai @ coef
         r = dd - model
         gate = tl
@@ -910,6 +987,9 @@ def _one_model(d, t, tol, sd, A, idx, p: EpipolarParams, rng, theta, widen: bool
     w = 1.0 / sdi[inl]
     Aw = Ai[inl] * w[:, None]
     chi2 = float(((r[inl] * w) ** 2).sum()) / max(int(inl.sum()) - 3, 1)
+    # (from the data alone, also with a direction prior: the pipeline
+    # judges a line's quality by it, max_line_sigma_m, and a prior would
+    # vouch for a wrong pairing's depth)
     n_corr = max(1.0, 2.0 * p.fit_half_window_px * float(np.median(np.sin(theta[idx][inl]))))
     cov = np.linalg.pinv(Aw.T @ Aw, rcond=1e-10) * max(chi2, 1.0) * n_corr
     var = np.maximum(np.einsum("ni,ij,nj->n", Ai[sel], cov, Ai[sel]), 0.0)
@@ -1159,7 +1239,7 @@ def _fit_fragment(pts, sig, up, p: EpipolarParams):
     return fit, inl
 
 
-def _triangulate_and_fit(matches, xl, f, cx, cy, b, up, p: EpipolarParams, stats):
+def _triangulate_and_fit(matches, xl, f, cx, cy, b, up, p: EpipolarParams, stats, prior=None):
     frags = []
     for c in matches:
         x = xl["x"][c.il]
@@ -1204,7 +1284,7 @@ def _triangulate_and_fit(matches, xl, f, cx, cy, b, up, p: EpipolarParams, stats
                 if (_on_curve(short, long_fit, p)
                         and not _overlap(frags[i], frags[j], fits[i][0])):
                     frags[i] = _replane({k: np.concatenate([frags[i][k], frags[j][k]])
-                                         for k in frags[i]}, f, cx, cy, b, up, p)
+                                         for k in frags[i]}, f, cx, cy, b, up, p, prior)
                     del frags[j], fits[j]
                     fits[i] = _fit_fragment(frags[i]["pts"], frags[i]["sig"], up, p)
                     merged = True
@@ -1248,7 +1328,7 @@ def _triangulate_and_fit(matches, xl, f, cx, cy, b, up, p: EpipolarParams, stats
                               tuple(lines), stats, cat["dm"])
 
 
-def _replane(fr, f, cx, cy, b, up, p: EpipolarParams):
+def _replane(fr, f, cx, cy, b, up, p: EpipolarParams, prior=None):
     """One disparity model for merged fragments (pieces of one conductor,
     each with its own model): refitted over all their measured disparities,
     and the points re-triangulated with it."""
@@ -1257,11 +1337,11 @@ def _replane(fr, f, cx, cy, b, up, p: EpipolarParams):
     tol = np.maximum(p.match_tol_px, p.match_nsigma * fr["sd"])
     idx = np.arange(len(x))
     found = _one_model(fr["dm"], idx.astype(np.float64), tol, fr["sd"], A, idx, p, None,
-                       fr["th"], widen=True, start=np.ones(len(x), bool))
+                       fr["th"], widen=True, start=np.ones(len(x), bool), prior=prior)
     if found is None or len(found[0]) < 0.8 * len(x):
         return fr
     w = 1.0 / fr["sd"][found[0]]
-    coef, *_ = np.linalg.lstsq(A[found[0]] * w[:, None], fr["dm"][found[0]] * w, rcond=1e-10)
+    coef = _solve(A[found[0]] * w[:, None], fr["dm"][found[0]] * w, prior)
     d = A @ coef
     if not np.all(d > 0):
         return fr

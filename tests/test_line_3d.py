@@ -671,3 +671,52 @@ def test_line_centre_is_the_profile_peak_not_pulled_by_texture_beside_it(true_ro
     assert support.all()
     assert np.abs(centres[:, 1] - true_row).max() < 0.1
     np.testing.assert_allclose(centres[:, 0], chain[:, 0])      # moved only across the line
+
+
+def _turn(v: np.ndarray, up: np.ndarray, deg: float) -> np.ndarray:
+    """v rotated about up by deg (Rodrigues)."""
+    a = math.radians(deg)
+    return v * math.cos(a) + np.cross(up, v) * math.sin(a) + up * (up @ v) * (1 - math.cos(a))
+
+
+def test_span_direction_prior_turns_the_plane_towards_the_span():
+    """Centres that wander across the line (a low-frequency error the model
+    cannot average on ~10 m of line) turn the fitted vertical plane; the
+    span's direction (along_cam), known from the towers, draws it back.
+    A direction outside the gate, or a disabled prior, changes nothing."""
+    cs, up = survey_bundle()
+    pl, cl = draw_wandering(cs, CAL_SURVEY, False, 0.15, 1)
+    pr, cr = draw_wandering(cs, CAL_SURVEY, True, 0.15, 2)
+    rec = EpipolarLineReconstructor()
+    free = rec.reconstruct_lines(cl, cr, CAL_SURVEY, pl, pr, up_cam=up)
+    along = cs[0].along
+    drawn = rec.reconstruct_lines(cl, cr, CAL_SURVEY, pl, pr, up_cam=up,
+                                  along_cam=np.vstack([_turn(along, up, 60.0), along]))
+    assert len(free.lines) == len(drawn.lines) == 2
+
+    def turn_deg(line):
+        return math.degrees(math.acos(min(1.0, abs(float(line.along_cam @ along)))))
+
+    free_turn = [turn_deg(ln) for ln in free.lines]
+    drawn_turn = [turn_deg(ln) for ln in drawn.lines]
+    assert max(free_turn) > 1.0, free_turn                     # the wander turns the free fit
+    assert all(d < 0.8 * f for d, f in zip(drawn_turn, free_turn)), (free_turn, drawn_turn)
+    _, which, _ = truth_on_rays(free, cs, CAL_SURVEY)
+    amap = assignment(free, which)
+    err_free = [curve_error_m(ln, cs[amap[i]])[1] for i, ln in enumerate(free.lines)]
+    _, which, _ = truth_on_rays(drawn, cs, CAL_SURVEY)
+    amap = assignment(drawn, which)
+    err_drawn = [curve_error_m(ln, cs[amap[i]])[1] for i, ln in enumerate(drawn.lines)]
+    assert sum(err_drawn) < sum(err_free), (err_free, err_drawn)
+    # the depth sigma stays the data's own: the pipeline judges a line by it
+    # (max_line_sigma_m), and the prior must not vouch for a wrong pairing
+    assert np.median(drawn.sigma_z_m) > 0.9 * np.median(free.sigma_z_m)
+    for other in (rec.reconstruct_lines(cl, cr, CAL_SURVEY, pl, pr, up_cam=up,
+                                        along_cam=_turn(along, up, 30.0)[None]),
+                  EpipolarLineReconstructor(direction_prior_deg=0.0).reconstruct_lines(
+                      cl, cr, CAL_SURVEY, pl, pr, up_cam=up, along_cam=along[None])):
+        np.testing.assert_array_equal(other.points_cam, free.points_cam)
+    with pytest.raises(ShapeError, match="along_cam"):
+        rec.reconstruct_lines(cl, cr, CAL_SURVEY, pl, pr, up_cam=up, along_cam=along)
+    with pytest.raises(PluginError, match="direction_prior_deg"):
+        EpipolarLineReconstructor(direction_prior_deg=-1.0)

@@ -335,3 +335,38 @@ def test_rays_on_both_sides_flags_cells_where_the_rays_end_on_one_side():
     # a looser bound passes the cells a few rows off the border
     loose = rays_on_both_sides(cells, up, rays, (f, cx, cy), (h, w), 1.0, 0.35, 0.95, grid_px=3)
     assert loose[[0, 5]].all() and loose.sum() >= 3
+
+
+def test_span_directions_reach_the_line_reconstructor_in_the_camera_frame(repo_root):
+    """The design conductors' plan chords, one per span (its conductors are
+    parallel to a few hundredths of a degree), handed to the line
+    reconstructor as horizontal directions in the rectified camera frame."""
+    import math
+
+    from clearance_engine.corridor import load_corridor
+    from clearance_engine.onboard.flight import open_flight
+    from clearance_engine.onboard.pipeline import Pipeline, PipelineConfig, design_directions
+    from clearance_engine.onboard.run import build_registry
+    from clearance_engine.onboard.sources import RecordedFlightSource
+
+    flight = repo_root / "fixtures" / "flights" / "farmland-survey-s0"
+    corridor = load_corridor(flight / "corridor.yaml")
+    spans, dirs = design_directions(corridor)
+    assert [sp.id for sp in spans] == sorted({c.span_id for c in corridor.conductors})
+    for sp, d in zip(spans, dirs):
+        assert float(d @ sp.direction) > math.cos(math.radians(0.1))
+    source = RecordedFlightSource(open_flight(flight))
+    pipe = Pipeline(source.rig, corridor, PipelineConfig(), registry=build_registry())
+    try:
+        assert pipe._line_along                    # the default reconstructor takes along_cam
+        pose = pipe._pose(next(iter(source)), 1)
+        along = pipe._along_rect(1, pose)
+        assert along.shape == (len(dirs), 3)
+        np.testing.assert_allclose(np.linalg.norm(along, axis=1), 1.0)
+        assert np.all(np.abs(along @ pipe._up_rect(1, pose)) < 1e-3)      # horizontal
+        back = pipe.rect_to_world(1, pose, np.vstack([np.zeros(3), 10.0 * along[0]]))
+        d = back[1] - back[0]
+        assert abs(d[2]) < 0.01 and float(d[:2] @ dirs[0]) / np.linalg.norm(d[:2]) > math.cos(math.radians(0.1))
+        assert pipe._along_rect(1, pose, reach_m=-1.0) is None             # no span that near
+    finally:
+        pipe.close()
