@@ -8,6 +8,8 @@ at the same column of the rectified left image:
     disparity error   px, measured minus true, mean over the line's points
     height error      m, measured minus true conductor height there
     normal offset     px, the row offset (left image) of the measured line
+    tilt rms          m, the part of the height error that runs linearly
+                      along the line (its plane's azimuth error)
 
 A line within 5 px of its conductor's neighbour instead of its own (named
 after the other sub-conductor of a bundle) is counted apart as "renamed".
@@ -84,7 +86,7 @@ def main(argv=None) -> int:
                     rows.append(r)
                     if args.verbose:
                         print(f"frame set {i:2d} pair {k} {cid:4s} n {r[0]:4d}  disparity {r[1]:+.4f} px  "
-                              f"normal {r[2]:+.3f} px  height {r[3]:+.3f} m")
+                              f"normal {r[2]:+.3f} px  height {r[3]:+.3f} m  tilt rms {r[4]:.3f} m")
     finally:
         pipeline_mod.reconstruct_lines = original
         pipe.close()
@@ -94,7 +96,8 @@ def main(argv=None) -> int:
     a = np.array(rows, dtype=np.float64)
     print(f"{args.flight.name}: {len(a)} lines (renamed {renamed})  mean |disparity error| "
           f"{np.abs(a[:, 1]).mean():.4f} px (mean {a[:, 1].mean():+.4f})  mean |height error| "
-          f"{np.abs(a[:, 3]).mean():.3f} m (rms {np.sqrt((a[:, 3] ** 2).mean()):.3f})")
+          f"{np.abs(a[:, 3]).mean():.3f} m (rms {np.sqrt((a[:, 3] ** 2).mean()):.3f}), "
+          f"tilt rms along the line {a[:, 4].mean():.3f} m")
     return 0
 
 
@@ -116,9 +119,15 @@ def _line_errors(pts_rect, pts_world, true_world, true_rect, cal):
     if inside.sum() < 5:
         return None
     at = mu[inside]
+    dz = pts_world[inside, 2] - np.interp(at, tu[o], tw[o, 2])
+    # the height error along the line: a constant and a tilt (the plane's
+    # azimuth error tilts it) fitted over the points in column order
+    s = np.argsort(at)
+    pos = np.arange(len(s), dtype=np.float64) - 0.5 * (len(s) - 1)
+    tilt = pos * float(pos @ dz[s]) / float(pos @ pos)
     return (int(inside.sum()), float((md[inside] - np.interp(at, tu[o], td[o])).mean()),
             float((mv[inside] - np.interp(at, tu[o], tv[o])).mean()),
-            float((pts_world[inside, 2] - np.interp(at, tu[o], tw[o, 2])).mean()))
+            float(dz.mean()), float(np.sqrt(np.mean(tilt ** 2))))
 
 
 if __name__ == "__main__":
