@@ -15,18 +15,21 @@ Targets (issue 4), over measurements with a clearance: MAE <= 0.15 m, p95 <=
 confirmed; published: none judged safe near a violating obstacle; no false
 violation track.
 
-MAE / p95 m: against the truth directly below (groundtruth/conductors.csv);
-MAE@r / p95@r: against the judge's measurand, the highest true surface within
-its support radius (groundtruth/support.csv; nan for a flight without it);
-f.safe@r: measurements judged safe where that surface breaks its class's rule
-(-1 without support.csv); MAE@x / p95@x: against the same measurand taken
-from the scene's exact surface (error_budget.py; flights given as specs,
-whose scene and seed are known): support.csv samples it every 0.25 m along
-the conductor, and at a roof's eave or a crown's rim it jumps between two
-rows; safe o/r: the most a `safe` measurement's
+MAE / p95 m: against the truth directly below (groundtruth/conductors.csv).
+MAE@r / p95@r: against the judge's measurand, the highest true surface
+within its support radius (groundtruth/support.csv; nan for a flight
+without it). MAE@x / p95@x: against the same measurand taken from the
+scene's exact surface (error_budget.py; flights given as specs, whose
+scene and seed are known): support.csv samples it every 0.25 m along the
+conductor, and at a roof's eave or a crown's rim it jumps between two rows.
+f.safe@r: measurements judged safe where that surface breaks its class's
+rule (-1 without support.csv). safe o/r: the most a `safe` measurement's
 clearance was read long by either truth (negative: all read short; the
-rules' warning margin, 0.5 m up to 220 kV, is the headroom). Then each
-flight's status counts and per-stage latency. --learned: the chain with the learned backends.
+rules' warning margin, 0.5 m up to 220 kV, is the headroom). Then the
+summary over all flights (per flight against both targets, pooled, a 95 %
+interval with whole flights resampled, per scene), each flight's status
+counts and per-stage latency. --learned: the chain with the learned
+backends.
 """
 from __future__ import annotations
 
