@@ -177,9 +177,13 @@ def _summary(what: str, tag: str, scored, mae_target_m: float, p95_target_m: flo
     for name, e in scored:
         by_scene.setdefault(name.split(":")[0], []).append(np.abs(e))
     if len(by_scene) > 1:
-        print("pooled per scene: " + "; ".join(
-            f"{scene} ({len(es)} flights, {sum(x.size for x in es)} meas) MAE{tag} {np.concatenate(es).mean():.3f} m, "
-            f"p95{tag} {np.percentile(np.concatenate(es), 95):.3f} m" for scene, es in sorted(by_scene.items())))
+        parts = []
+        for scene, es in sorted(by_scene.items()):
+            e = np.concatenate(es)
+            (m_lo, m_hi), (p_lo, p_hi) = flight_bootstrap(es)
+            parts.append(f"{scene} ({len(es)} flights, {e.size} meas) MAE{tag} {e.mean():.3f} m ({m_lo:.3f}-{m_hi:.3f}), "
+                         f"p95{tag} {np.percentile(e, 95):.3f} m ({p_lo:.3f}-{p_hi:.3f})")
+        print("pooled per scene (95 % interval, flights resampled): " + "; ".join(parts))
     return True
 
 

@@ -301,7 +301,8 @@ def test_eval_flights_pools_the_flights_and_names_the_misses(capsys):
     assert "pooled, 4 measurements: MAE@r 0.213 m" in out
     assert f"MAE {np.mean([0.3, 0.1, 0.2, 0.5, 0.6]):.3f} m" in out
     assert "95 % interval, flights resampled (2 flights): MAE@r" in out
-    assert "farmland (1 flights, 3 meas) MAE@r 0.117 m" in out and "village (1 flights, 1 meas) MAE@r 0.500 m" in out
+    assert "farmland (1 flights, 3 meas) MAE@r 0.117 m (0.117-0.117)" in out
+    assert "village (1 flights, 1 meas) MAE@r 0.500 m" in out
 
 
 def test_eval_flights_errors_round_trip(tmp_path, capsys):
