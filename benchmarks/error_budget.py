@@ -52,11 +52,11 @@ def main(argv=None) -> int:
     if parts is None:
         print("no measurement with a clearance on a true conductor")
         return 1
-    n = len(parts[0][1])
+    n = len(parts["total, against directly below"])
     print(f"{args.flight.name}: {n} measurements with a clearance on a true conductor, "
           f"support radius {radius:g} m")
     print(f"{'part':<32} {'mean |e|':>9} {'p95 |e|':>9} {'mean':>8} {'median':>8}")
-    for name, e in parts:
+    for name, e in parts.items():
         e = e[np.isfinite(e)]
         print(f"{name:<32} {np.abs(e).mean():>9.3f} {np.percentile(np.abs(e), 95):>9.3f} "
               f"{e.mean():>+8.3f} {np.median(e):>+8.3f}")
@@ -64,11 +64,12 @@ def main(argv=None) -> int:
 
 
 def error_parts(flight: Path, store, scene: str, seed: int, radius_m: float):
-    """[(part, (K,) array)] over the store's measurements with a clearance on a
-    true conductor, in store order (as `clearance eval flight` selects
-    them), or None without one. The second part, the error against the
-    judge's measurand at the measurement's foot taken from the scene's exact
-    surface, is what eval_flights.py reports as MAE@x."""
+    """{part: (K,) array}, in the order of the module docstring, over the
+    store's measurements with a clearance on a true conductor, in store
+    order (as `clearance eval flight` selects them), or None without one.
+    "total, against the measurand", the error against the judge's measurand
+    at the measurement's foot taken from the scene's exact surface, is what
+    eval_flights.py reports as MAE@x."""
     from clearance_engine.corridor import load_corridor
     from clearance_engine.evaluation import true_conductors, truth_foot
     from clearance_engine.fixtures.world import build_world
@@ -98,15 +99,15 @@ def error_parts(flight: Path, store, scene: str, seed: int, radius_m: float):
     top_meas, _ = world.support_top(meas_s, radius_m)
 
     err = clear[ok] - foot.nearer(true_clear)[ok]          # as `clearance eval flight`
-    return [
-        ("total, against directly below", err),
-        ("total, against the measurand", (meas_s[:, 2] - ground_s) - (true_s[:, 2] - top_true)),
-        ("conductor height", meas_s[:, 2] - true_s[:, 2]),
-        ("conductor plan", np.hypot(*(meas_s[:, :2] - true_s[:, :2]).T)),
-        ("definition (clearance)", (true_s[:, 2] - top_true) - foot.nearer(true_clear)[ok]),
-        ("plan shift (ground)", top_meas - top_true),
-        ("ground (measured - measurand)", ground_s - top_meas),
-    ]
+    return {
+        "total, against directly below": err,
+        "total, against the measurand": (meas_s[:, 2] - ground_s) - (true_s[:, 2] - top_true),
+        "conductor height": meas_s[:, 2] - true_s[:, 2],
+        "conductor plan": np.hypot(*(meas_s[:, :2] - true_s[:, :2]).T),
+        "definition (clearance)": (true_s[:, 2] - top_true) - foot.nearer(true_clear)[ok],
+        "plan shift (ground)": top_meas - top_true,
+        "ground (measured - measurand)": ground_s - top_meas,
+    }
 
 
 if __name__ == "__main__":

@@ -105,9 +105,10 @@ def main(argv=None) -> int:
             with FindingsStore(db, create=False) as store:
                 ev = evaluate_flight(path, store, resolve_rules(load_corridor(path / "corridor.yaml")))
                 parts = None if world is None else error_parts(path, store, *world, judge_params.support_radius_m)
-        ex = np.abs(parts[1][1]) if parts else np.array([np.nan])
+        ex = np.array([np.nan])
         if parts:
-            exact[name] = parts[1][1].tolist()
+            exact[name] = parts["total, against the measurand"].tolist()
+            ex = np.abs(parts["total, against the measurand"])
         lat = summary.total_latency_s.get("median", float("nan"))
         print(f"{name:<26} {ev.measurements:>5} {ev.with_clearance:>5} {ev.on_true_conductor_pct:>8.1f} "
               f"{ev.clearance_mae_m:>6.3f} {ev.clearance_p95_m:>6.3f} {ev.clearance_bias_m:>+7.3f} "

@@ -230,6 +230,7 @@ class Pipeline:
         self.line3d = reg.create(bk.LINE_RECONSTRUCTOR, config.line_reconstructor)
         self._line_along = _takes(getattr(self.line3d, "reconstruct_lines", None), "along_cam")
         self._design_dirs = design_directions(corridor)
+        self._design_lines = np.array([sp.line for sp in self._design_dirs[0]], dtype=object)
         self.segmenter = reg.create(bk.GROUND_SEGMENTER, config.ground_segmenter)
         self.ground3d = reg.create(bk.GROUND_RECONSTRUCTOR, config.ground_reconstructor,
                                    **config.ground_options)
@@ -326,7 +327,7 @@ class Pipeline:
         if not len(dirs):
             return None
         cam = self.rect_to_world(k, pose, np.zeros((1, 3)))[0]
-        near = np.array([sp.line.distance(shapely.Point(cam[0], cam[1])) <= reach_m for sp in spans])
+        near = shapely.distance(self._design_lines, shapely.Point(cam[0], cam[1])) <= reach_m
         if not near.any():
             return None
         ends = np.vstack([cam, cam[None, :] + 10.0 * np.column_stack([dirs[near], np.zeros(int(near.sum()))])])
@@ -375,7 +376,7 @@ class Pipeline:
                 cfg.max_line_sigma_m, along_rect=self._along_rect(k, pose) if self._line_along else None)
             t["line_3d"] += time.perf_counter() - t0
             if keep.any():
-                world = self.rect_to_world(k, self._pose(fs, k), pts[keep])
+                world = self.rect_to_world(k, pose, pts[keep])
                 match = self.match_design(world)
                 ok = self.plausible_lines(match, line_id[keep], world)
                 if ok.any():
@@ -569,6 +570,7 @@ def design_directions(corridor) -> tuple[list, np.ndarray]:
     one row per distinct direction of a span (conductors of one span differ
     only by their attachment offsets: a few hundredths of a degree)."""
     spans, dirs = [], []
+    by_span: dict[str, list[np.ndarray]] = {}
     for c in corridor.conductors:
         ends = c.points_world(np.array([0.0, c.span_length_m]))[:, :2]
         d = ends[1] - ends[0]
@@ -576,10 +578,11 @@ def design_directions(corridor) -> tuple[list, np.ndarray]:
         if not (n > 0 and np.isfinite(n)):
             continue
         d = d / n
-        sp = corridor.span(c.span_id)
-        if any(s is sp and float(abs(np.dot(d, e))) > math.cos(math.radians(0.1)) for s, e in zip(spans, dirs)):
+        seen = by_span.setdefault(c.span_id, [])
+        if any(float(abs(d @ e)) > math.cos(math.radians(0.1)) for e in seen):
             continue
-        spans.append(sp)
+        seen.append(d)
+        spans.append(corridor.span(c.span_id))
         dirs.append(d)
     return spans, np.array(dirs, dtype=np.float64).reshape(-1, 2)
 
