@@ -368,5 +368,17 @@ def test_span_directions_reach_the_line_reconstructor_in_the_camera_frame(repo_r
         d = back[1] - back[0]
         assert abs(d[2]) < 0.01 and float(d[:2] @ dirs[0]) / np.linalg.norm(d[:2]) > math.cos(math.radians(0.1))
         assert pipe._along_rect(1, pose, reach_m=-1.0) is None             # no span that near
+        # perceive hands them over, pair by pair, to a reconstructor that takes them
+        real, handed = pipe.line3d, []
+
+        class Recording:
+            def reconstruct_lines(self, *args, along_cam=None):
+                handed.append(along_cam)
+                return real.reconstruct_lines(*args, along_cam=along_cam)
+
+        pipe.line3d = Recording()
+        pipe.perceive(next(iter(source)))
+        assert len(handed) == len(PipelineConfig().line_pairs)
+        np.testing.assert_allclose(handed[1], along)
     finally:
         pipe.close()
