@@ -159,6 +159,9 @@ class RunSummary:
     measurements: int = 0
     status_counts: dict[str, int] = field(default_factory=lambda: {s: 0 for s in STATUSES})
     stage_latency_s: dict[str, dict[str, float]] = field(default_factory=dict)
+    # backends.STAGE_BUDGETS_S, and per stage the frame sets (this run) over it
+    stage_budget_s: dict[str, float] = field(default_factory=dict)
+    stage_over_budget: dict[str, int] = field(default_factory=dict)
     total_latency_s: dict[str, float] = field(default_factory=dict)
     latency_s: dict[str, float] = field(default_factory=dict)
     violations_suspected: int = 0
@@ -714,6 +717,9 @@ class FlightRun:
         summary.violations_confirmed = sum(t.status == "confirmed" for t in tracks)
         summary.violations_suspected = sum(t.status != "confirmed" for t in tracks)
         summary.stage_latency_s = {s: _stats(v) for s, v in self.stage_times.items()}
+        summary.stage_budget_s = dict(bk.STAGE_BUDGETS_S)
+        summary.stage_over_budget = {s: int(sum(t > budget for t in self.stage_times.get(s, ())))
+                                     for s, budget in bk.STAGE_BUDGETS_S.items()}
         summary.total_latency_s = _stats(self.totals)
         summary.latency_s = _stats(self.latencies)
         summary.lines_seen_median = float(np.median(self.lines)) if self.lines else 0.0

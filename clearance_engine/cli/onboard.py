@@ -138,7 +138,9 @@ def _print_summary(summary) -> None:
     t = summary.total_latency_s
     click.echo(f"latency    median {t['median']:.3f} s, p95 {t['p95']:.3f} s per frame set")
     for stage, v in summary.stage_latency_s.items():
-        click.echo(f"  {stage:<15} median {v['median']:.3f} s, p95 {v['p95']:.3f} s")
+        budget, over = summary.stage_budget_s.get(stage), summary.stage_over_budget.get(stage, 0)
+        click.echo(f"  {stage:<15} median {v['median']:.3f} s, p95 {v['p95']:.3f} s"
+                   + ("" if budget is None else f" (budget {budget:.3f} s, over in {over})"))
     if summary.guided:
         s, h = summary.standoff_m, summary.heading_error_deg
         click.echo(f"guidance   {summary.commands_sent} commands; "

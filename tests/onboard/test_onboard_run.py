@@ -17,14 +17,17 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import redirect_stdout
 from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from clearance_engine import backends as bk
 from clearance_engine.audit.store import FindingsStore
 from clearance_engine.cli import main
+from clearance_engine.cli.onboard import _print_summary
 from clearance_engine.onboard.pipeline import STAGES, Perceived
 from clearance_engine.onboard.run import _END, FrameQueue, RunOptions, StatusLine, run_flight
 from clearance_engine.onboard.sources import RecordedFlightSource
@@ -431,3 +434,26 @@ def test_warm_heap_reuses_freed_frame_sized_arrays():
     # the kernel allows, so fewer faults than 4 KB pages; 5321 here)
     assert plain > 500
     assert warm <= plain // 10
+
+
+class TimedPerception(SlowPerception):
+    """Reports a line detection time that alternates over and under its budget."""
+
+    def perceive(self, fs):
+        p = super().perceive(fs)
+        over = len(self.seen) % 2 == 1
+        p.timings_s["line_detection"] = bk.STAGE_BUDGETS_S["line_detection"] * (3.0 if over else 0.5)
+        return p
+
+
+def test_summary_has_stage_budgets_and_counts_over(tmp_path):
+    s = run_flight(FLIGHT, tmp_path / "f.db", pipeline=TimedPerception(0.0))
+    assert s.stage_budget_s == bk.STAGE_BUDGETS_S
+    assert s.stage_over_budget["line_detection"] == (N_FLIGHT + 1) // 2      # frame sets 1, 3, ...
+    assert s.stage_over_budget["rectify"] == 0                                # 1 ms, under 10 ms
+    d = s.to_dict()
+    assert d["stage_budget_s"]["ground_3d"] == bk.STAGE_BUDGETS_S["ground_3d"]
+    out = io.StringIO()
+    with redirect_stdout(out):
+        _print_summary(s)
+    assert f"budget {bk.STAGE_BUDGETS_S['line_detection']:.3f} s, over in {(N_FLIGHT + 1) // 2}" in out.getvalue()
