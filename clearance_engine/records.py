@@ -200,6 +200,7 @@ class Track:
     grade: str | None = None      # severity grade (analysis.grading), set by the engine
     years_to_violation: float = math.nan   # growth forecast (trees), else NaN
     growth_m_per_year: float = math.nan    # the rate the forecast used
+    growth_source: str | None = None       # "measured" (across surveys) or "rule" (the table's)
 
     @property
     def seen_in_part(self) -> bool:

@@ -47,6 +47,7 @@ class DesignCondition:
     note: str | None = None
     ice_mm: float | None = None        # radial design ice (None: analysis.design default)
     ice_temp_c: float | None = None    # conductor temperature of the iced state
+    wind_ms: float | None = None       # design wind speed of a wind-swing check (m/s, 10 m height)
 
     def describe(self) -> str:
         parts = []
@@ -55,7 +56,7 @@ class DesignCondition:
         if self.ice:
             parts.append("ice")
         if self.wind:
-            parts.append("wind")
+            parts.append("wind" if self.wind_ms is None else f"wind {self.wind_ms:g} m/s")
         text = ", ".join(parts)
         if self.note:
             return f"{self.note} ({text})" if text else self.note
@@ -234,6 +235,8 @@ DESIGN = Record({
     "ice_mm": _n("Radial ice of the iced design state, mm (null: 10 mm, see docs/ANALYSIS.md).",
                  None, minimum=0),
     "ice_temp_c": _n("Conductor temperature of the iced design state, °C (null: -5 °C).", None),
+    "wind_ms": _n("Design wind speed of a wind-swing check, m/s at 10 m (null: corridor.yaml "
+                  "line.design_wind_ms, else the check is not judged).", None, minimum=0),
 }, "Design condition: the conductor state under which the distance must hold.")
 
 _RULE_COMMON = {
@@ -1256,7 +1259,7 @@ def _rule_dict(rule: ClassRule) -> dict:
     return {"object_class": rule.object_class, "check": rule.check,
             "min_distance_m": rule.min_distance_m, "warning_margin_m": rule.warning_margin_m,
             "design": {"conductor_temp_c": d.conductor_temp_c, "ice": d.ice, "wind": d.wind,
-                       "note": d.note, "ice_mm": d.ice_mm, "ice_temp_c": d.ice_temp_c},
+                       "note": d.note, "ice_mm": d.ice_mm, "ice_temp_c": d.ice_temp_c, "wind_ms": d.wind_ms},
             "source": rule.source, "note": rule.note}
 
 
@@ -1325,8 +1328,9 @@ def _y(value) -> str:
 def _design_yaml(d: DesignCondition, indent: str) -> list[str]:
     ice = "" if d.ice_mm is None and d.ice_temp_c is None else \
         f", ice_mm: {_y(d.ice_mm)}, ice_temp_c: {_y(d.ice_temp_c)}"
+    wind = "" if d.wind_ms is None else f", wind_ms: {_y(d.wind_ms)}"
     return [f"{indent}design: {{conductor_temp_c: {_y(d.conductor_temp_c)}, ice: {_y(d.ice)}, "
-            f"wind: {_y(d.wind)}, note: {_y(d.note)}{ice}}}"]
+            f"wind: {_y(d.wind)}, note: {_y(d.note)}{ice}{wind}}}"]
 
 
 def _rule_yaml(r: ClassRule, indent: str, first: str = "", with_check=True) -> list[str]:

@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import hashlib
 import math
 import signal
@@ -86,6 +87,7 @@ from clearance_engine.pluginmanager import build_registry, get_plugin_manager, l
 from clearance_engine.records import STATUSES
 from clearance_engine.rules import load_ruleset
 
+from .evidence import EvidenceCamera, EvidenceParams
 from .flight import open_flight
 from .pipeline import STAGES, Pipeline, PipelineConfig, StereoPairError
 from .sources import RecordedFlightSource, SimSource
@@ -429,6 +431,8 @@ class RunOptions:
     each frame set (e.g. :class:`StatusLine`). progress: ``progress(ts,
     result, perceived)`` after each judged frame set. stop: an Event that
     stops the run after the current frame set (SIGINT / SIGTERM set it too).
+    evidence: the photos kept of each violation track (onboard.evidence;
+    None: none).
     """
 
     config: PipelineConfig = field(default_factory=PipelineConfig)
@@ -437,6 +441,7 @@ class RunOptions:
     status: Callable | None = None
     progress: Callable | None = None
     stop: threading.Event | None = None
+    evidence: EvidenceParams | None = field(default_factory=EvidenceParams)
 
 
 @dataclass(frozen=True)
@@ -495,6 +500,8 @@ class FlightRun:
                 raise RecordingError("the source has no rig calibration (give one in its config)")
             pipeline = Pipeline(source.rig, corridor, options.config, registry=build_registry(self.pm))
         self.pipeline = pipeline
+        self.photos = (None if options.evidence is None or source.rig is None
+                       else EvidenceCamera(source.rig, corridor, options.evidence))
         self.manifest = self._manifest()
         summary = RunSummary(source=info.label, db_path=str(db_path), rules_id=ruleset.id,
                              guided=guided is not None)
@@ -520,6 +527,8 @@ class FlightRun:
                  "pipeline": _jsonable(dataclasses.asdict(options.config)), **(info.extra_manifest or {})}
         if self.guided is not None:
             extra["guidance"] = _jsonable(self.guided.description)
+        if self.photos is not None:
+            extra["evidence"] = _jsonable(dataclasses.asdict(self.options.evidence))
         # read once: the manifest's hash is the hash of the copy the store keeps (_open)
         cpath = Path(self.corridor_path)
         self.corridor_bytes = cpath.read_bytes() if cpath.is_file() else None
@@ -571,11 +580,14 @@ class FlightRun:
                         tracker=tracker, judge_params=self.options.judge_params,
                         design=design_model(self.corridor, conditions))
         self.engine = engine
-        self.summary.design = engine.design.describe()
+        # the wind-swing model (design wind, edge conductors) rides with the design record
+        self.summary.design = {**engine.design.describe(), "wind_swing": engine.wind_describe()}
         engine.extra_state = self._extra_state
         # Resume: frames an interrupted run committed stay as they are.
         self.done = {int(f["frame_ts"]) for f in store.frames(run_id)}
         self.summary.resumed_from_state = _resume(store, run_id, self.done, engine, self.pipeline, self.check)
+        if self.photos is not None:
+            self.photos.restore(store.evidence(run_id=run_id))
         self.pm.hook.clearance_on_run_start(manifest=self.manifest.to_dict())
         return run_id
 
@@ -676,7 +688,9 @@ class FlightRun:
         """Judge and commit a perceived frame set; its timings and counts. Returns lines seen."""
         summary, engine = self.summary, self.engine
         t0 = time.perf_counter()
-        result = engine.process(perceived)
+        # the photos of the tracks it touched go into the frame set's transaction
+        photos = None if self.photos is None else functools.partial(self.photos.capture, fs)
+        result = engine.process(perceived, photos=photos)
         perceived.timings_s["judge"] = time.perf_counter() - t0
         for s in STAGES:
             self.stage_times[s].append(perceived.timings_s.get(s, 0.0))

@@ -28,8 +28,13 @@ condition: >-
 design_defaults:
   vertical: {conductor_temp_c: 40.0, ice: true, wind: false,
              note: "maximum sag", ice_mm: 10.0, ice_temp_c: -5.0}
+  # Design wind: GB 50545-2010 4.0.1 sets the basic wind speed (10 m height,
+  # 30-year return) of 110-330 kV lines at no less than 23.5 m/s and of 500-750 kV
+  # at no less than 27 m/s (recalled, not checked against the primary text); the
+  # 500 kV rows below state 27 m/s. A line's own design wind goes in corridor.yaml
+  # (line.design_wind_ms) and wins over these.
   wind_swing: {conductor_temp_c: null, ice: false, wind: true,
-               note: "maximum wind swing"}
+               note: "maximum wind swing", wind_ms: 23.5}
 
 # Severity grades. The class names are DL/T 741's defect classes; DL/T 741
 # defines them by consequence, not by a fraction of the required distance, so
@@ -136,11 +141,13 @@ voltages:
       building:
         - {check: vertical, min_distance_m: 9.0, source: V2}
         - {check: wind_swing, min_distance_m: 8.5, source: V2,
-           note: "edge conductor to building"}
+           note: "edge conductor to building",
+           design: {wind: true, wind_ms: 27.0, note: "maximum wind swing"}}
       tree:
         - {check: vertical, min_distance_m: 7.0, source: V2,
            note: "to the tree's natural growth height"}
-        - {check: wind_swing, min_distance_m: 7.0, source: V2}
+        - {check: wind_swing, min_distance_m: 7.0, source: V2,
+           design: {wind: true, wind_ms: 27.0, note: "maximum wind swing"}}
       # C value: only another project's configuration states it.
       street_tree:
         - {check: vertical, min_distance_m: 7.0, source: C,

@@ -163,15 +163,9 @@ class DesignModel:
             if not keys:
                 continue
             idx = np.asarray(idx)
-            d = np.full((len(keys), len(idx)), np.inf)
-            for j, k in enumerate(keys):
-                m = self._spans[k].model
-                plan = m.points_world(m.chainage_of(pts[idx]))[:, :2]
-                dist = np.hypot(*(plan - pts[idx, :2]).T)
-                d[j] = np.where(np.isfinite(dist), dist, np.inf)
-            best = np.argmin(d, axis=0)
-            for i, j, dist in zip(idx, best, d[best, np.arange(len(idx))]):
-                if dist <= NEAREST_CONDUCTOR_M:
+            best, dist = nearest_in_plan([self._spans[k].model for k in keys], pts[idx])
+            for i, j, d in zip(idx, best, dist):
+                if d <= NEAREST_CONDUCTOR_M:
                     out[int(i)] = keys[int(j)]
         return out
 
@@ -216,6 +210,20 @@ class DesignModel:
     def describe(self) -> dict:
         return {"available": self.available, "survey_temp_c": self.survey_temp_c, "how": self.how,
                 "reason": self.reason, "notes": list(self.notes)}
+
+
+def nearest_in_plan(models, points_world) -> tuple[np.ndarray, np.ndarray]:
+    """(index into ``models``, plan distance m) of the corridor conductor
+    (ConductorModel) nearest each point (N, 3) in plan at its chainage; inf
+    where none spans it."""
+    pts = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+    d = np.full((len(models), len(pts)), np.inf)
+    for j, m in enumerate(models):
+        plan = m.points_world(m.chainage_of(pts))[:, :2]
+        dist = np.hypot(*(plan - pts[:, :2]).T)
+        d[j] = np.where(np.isfinite(dist), dist, np.inf)
+    best = np.argmin(d, axis=0) if len(models) else np.zeros(len(pts), dtype=np.int64)
+    return best, (d[best, np.arange(len(pts))] if len(models) else np.full(len(pts), np.inf))
 
 
 def design_model(corridor, conditions) -> DesignModel:

@@ -146,6 +146,14 @@ def _one_per_tree(cands: list[dict]) -> list[dict]:
     return list(best.values())
 
 
+def finding_number(finding_id) -> int:
+    """The counter of a finding id ``<span>:<kind>:<n>`` (0 when it has none)."""
+    try:
+        return int(str(finding_id).rsplit(":", 1)[1])
+    except (IndexError, ValueError):
+        return 0
+
+
 class FallInTracker:
     """Fall-in findings followed across frame sets (by span and plan position)."""
 
@@ -166,11 +174,7 @@ class FallInTracker:
                               margin_m=r["margin_m"], excess_m=r["excess_m"], first_ts=int(r["first_ts"]),
                               last_ts=int(r["last_ts"]), frames=int(r["frames"]))
             self._findings.append(f)
-            try:
-                n = int(str(f.id).rsplit(":", 1)[1])
-            except (IndexError, ValueError):
-                n = 0
-            self._counters[f.span_id] = max(self._counters.get(f.span_id, 0), n)
+            self._counters[f.span_id] = max(self._counters.get(f.span_id, 0), finding_number(f.id))
 
     def update(self, frame_ts: int, candidates: list[dict], margin_m: float) -> list[FallInFinding]:
         """Fold one frame set's candidates in; returns the findings it touched."""

@@ -74,8 +74,9 @@ class Swing:
     eta_rad: float            # conductor sag plane tilt
     insulator_length_m: float
 
-    def offset_from_chord_m(self, sag_at_x_m: float) -> tuple[float, float]:
-        """(sideways, up) of a conductor point with in-plane sag ``sag_at_x_m``,
+    def offset_from_chord_m(self, sag_at_x_m):
+        """(sideways, up) of a conductor point with in-plane sag ``sag_at_x_m``
+        (a number or an array),
         relative to where the chord lies when still: the clamp swings on the
         string (radius L_i, angle phi) and the sag plane tilts by eta.
         Sideways is downwind."""
@@ -113,11 +114,20 @@ def swung_point_world(point_world, line_dir_xy, toward_xy, swing: Swing, still_s
     side = float(np.dot(np.asarray(toward_xy, dtype=np.float64).reshape(2) - p[:2], n))
     n = n if side >= 0 else -n
     s = still_sag_at_x_m if design_sag_at_x_m is None else design_sag_at_x_m
-    chord = p + np.array([0.0, 0.0, float(still_sag_at_x_m)])   # still, the point hangs this far below it
-    lateral, up = swing.offset_from_chord_m(s)
-    out = chord.copy()
-    out[:2] += n * lateral
-    out[2] += up
+    return swung_points_world(p[None, :], n, swing, np.array([still_sag_at_x_m]), np.array([s]))[0]
+
+
+def swung_points_world(points_world, away_xy, swing: Swing, still_sag_m, design_sag_m) -> np.ndarray:
+    """(N, 3) conductor points swung toward the unit plan direction ``away_xy``
+    (2,): each point goes up to its chord by its still (vertical) sag, then
+    takes the swing's (sideways, up) offset of its in-plane design sag."""
+    p = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+    still = np.asarray(still_sag_m, dtype=np.float64).reshape(-1)
+    sag = np.asarray(design_sag_m, dtype=np.float64).reshape(-1)
+    lateral, up = swing.offset_from_chord_m(sag)
+    out = p.copy()
+    out[:, :2] += lateral[:, None] * np.asarray(away_xy, dtype=np.float64).reshape(1, 2)
+    out[:, 2] += still + up
     return out
 
 

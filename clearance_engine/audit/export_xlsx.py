@@ -1,6 +1,7 @@
 """XLSX workbook of a findings store (issue 24, item 3), through openpyxl.
 
-Sheets: ``register`` (one row per violation track, register.REGISTER_COLUMNS),
+Sheets: ``register`` (one row per violation track, register.REGISTER_COLUMNS,
+then the track's photo where the run kept one: audit/photos.py),
 ``spans``, ``coverage`` (every conductor of the corridor), ``refly`` and
 ``manifest`` (key / value rows per run, not JSON). Cells are typed: numbers
 are numbers, times are datetimes in UTC (Excel has no time zones; the
@@ -28,6 +29,7 @@ from .register import (
     register_rows,
     span_rows,
 )
+from .photos import track_photo
 from .store import FindingsStore
 
 SHEETS = ("register", "spans", "coverage", "refly", "manifest")
@@ -127,9 +129,38 @@ def _sheet(wb, title: str, columns, rows: list[dict], bold) -> int:
     return len(rows)
 
 
+PHOTO_COLUMN = "photo"
+PHOTO_PX = (160, 120)           # shown size in the register; the JPEG keeps its own resolution
+REGISTER_SHEET_COLUMNS = (*REGISTER_COLUMNS, PHOTO_COLUMN)
+
+
+def _photos(ws, store: FindingsStore, register: list[dict]) -> int:
+    """Each register row's photo (photos.track_photo) anchored in its
+    ``photo`` cell (the last column), the row made tall enough; returns photos placed."""
+    from io import BytesIO
+
+    from openpyxl.drawing.image import Image
+    from openpyxl.utils import get_column_letter
+
+    letter = get_column_letter(REGISTER_SHEET_COLUMNS.index(PHOTO_COLUMN) + 1)
+    ws.column_dimensions[letter].width = PHOTO_PX[0] / 7.0 + 1     # ~7 px per character width
+    placed = 0
+    for r_i, row in enumerate(register, start=2):
+        photo = track_photo(store, row["track_id"])
+        if photo is None:
+            continue
+        img = Image(BytesIO(photo["jpeg"]))
+        img.width, img.height = PHOTO_PX
+        ws.add_image(img, f"{letter}{r_i}")
+        ws.row_dimensions[r_i].height = PHOTO_PX[1] * 0.75 + 4        # points (0.75 pt per px)
+        placed += 1
+    return placed
+
+
 def write_xlsx(store: FindingsStore, path, corridor, *, judgement_set: int | None = None,
                bin_m: float = 1.0) -> dict[str, int]:
-    """Write the workbook to ``path``; returns {sheet: data rows}.
+    """Write the workbook to ``path``; returns {sheet: data rows} and
+    ``photos``: the register rows given their track's photo (column ``photo``).
 
     corridor: the corridor model the findings were judged against (see
     report.load_corridor_of), or None. judgement_set: None for the latest.
@@ -150,7 +181,7 @@ def write_xlsx(store: FindingsStore, path, corridor, *, judgement_set: int | Non
     register = register_rows(store, corridor, jset)
     cov = coverage_rows(store, corridor, jset, bin_m=bin_m, measurements=rows)
     tables = {
-        "register": (REGISTER_COLUMNS, register),
+        "register": (REGISTER_SHEET_COLUMNS, register),
         "spans": (SPAN_COLUMNS, span_rows(store, corridor, jset, register=register,
                                           coverage_table=cov, measurements=rows)),
         "coverage": (COVERAGE_COLUMNS, cov),
@@ -165,6 +196,7 @@ def write_xlsx(store: FindingsStore, path, corridor, *, judgement_set: int | Non
     for cell in reg[1]:
         if cell.value in _TIME_KEYS:
             cell.comment = Comment("UTC", "clearance-engine")
+    counts["photos"] = _photos(reg, store, register)
     wb.properties.title = f"clearance findings: {store.path.name}"
     wb.properties.creator = "clearance-engine"
     tmp = temp_path_for(path)
@@ -179,4 +211,4 @@ def write_xlsx(store: FindingsStore, path, corridor, *, judgement_set: int | Non
     return counts
 
 
-__all__ = ["SHEETS", "MANIFEST_COLUMNS", "manifest_rows", "write_xlsx"]
+__all__ = ["SHEETS", "MANIFEST_COLUMNS", "REGISTER_SHEET_COLUMNS", "manifest_rows", "write_xlsx"]

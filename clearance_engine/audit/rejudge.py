@@ -13,8 +13,11 @@ condition) is carried over as it is, and judged against the new thresholds
 (``analysis.design.design_status``); a table with another design condition
 needs a new run with its conditions to move the conductors again. Tracks
 found only at the design condition are rebuilt like the others, every track
-is graded by the new table's grading, and fall-in findings are re-judged
-with the new table's margin (their height and distance stay).
+is graded by the new table's grading, fall-in findings are re-judged
+with the new table's margin (their height and distance stay), and
+wind-swing findings against its wind_swing rows (their swung clearances
+stay: a table with another design wind needs a new run to swing the
+conductors again).
 
 The span area type (residential, ...) picks the conductor-to-ground rule of
 class "other"; it is not stored per measurement, so it comes from the
@@ -32,8 +35,9 @@ import numpy as np
 
 from .. import records
 from ..analysis.design import design_status
+from ..analysis.grading import DEFAULT_GRADING
 from ..errors import CorridorError, StoreError
-from ..judging.engine import grade_track, with_design_rows
+from ..judging.engine import forecast_mask, forecast_rows, grade_track, with_design_rows
 from ..judging.judge import decide_status
 from ..judging.tracker import SpanTracker
 from ..records import DEFAULT_AREA, STATUSES, VIOLATION, FrameJudgement
@@ -186,37 +190,103 @@ def rejudge(store: FindingsStore, ruleset: RuleSet, *, base_set: int | None = No
     store.write_judgements(jset, ids, thr, mar, status.astype(str) if n else np.array([], dtype=str),
                            design_clearance_m=design_c if n else None, design_status=dstatus if n else None)
 
-    # Tracks: replay each run's frames in time order through a fresh tracker.
+    judged = {"points_world": pts, "ground_class": cls, "threshold_m": thr, "margin_m": mar, "status": status,
+              "design_clearance_m": design_c, "design_status": dstatus}
+    _rebuild_tracks(store, ruleset, jset, rows, cols, judged, tracker_factory)
+    _carry_partial_tracks(store, ruleset, base, jset, rows, areas)
+    _carry_fall_in(store, ruleset, base, jset)
+    _carry_wind_swing(store, ruleset, base, jset)
+
+    return diff_sets(store, base, jset)
+
+
+class TreeGrowth:
+    """The growth rate of each tree measurement and track (issue 23 point 7):
+    measured where the store (a line archive) has the tree's obstacle in two
+    or more surveys (``fleet.history.measured_growth``: minus its change of
+    minimum clearance per year; matched by span and plan position within
+    ``link_m`` of the obstacle's points), else the rule table's class rate.
+    """
+
+    def __init__(self, store: FindingsStore, ruleset: RuleSet, rows: list[dict], points_world: np.ndarray,
+                 link_m: float = 2.0):
+        from ..fleet.history import measured_growth  # lazily: fleet is above audit
+
+        self.link_m = float(link_m)
+        self.rule_m_per_year = float(ruleset.growth_rate("tree")[0])
+        self.measured = [o for o in measured_growth(store, link_m=link_m) if o["ground_class"] == "tree"]
+        n = len(rows)
+        self.rate_rows = np.full(n, self.rule_m_per_year)     # (N,) m/year per measurement row
+        self.measured_rows = np.zeros(n, dtype=bool)
+        if not (self.measured and n):
+            return
+        span = np.array([r["span_id"] for r in rows], dtype=object)
+        tree = np.array([r["ground_class"] == "tree" for r in rows])
+        for o in self.measured:
+            idx = np.flatnonzero(tree & (span == o["span_id"]))
+            near = idx[_plan_distance(points_world[idx, :2], o["points_xy"]) <= self.link_m]
+            self.rate_rows[near] = o["rate_m_per_year"]
+            self.measured_rows[near] = True
+
+    def of_track(self, track) -> tuple[float, str] | None:
+        """(m/year, "measured") for a tree track on a measured obstacle, else
+        None (grade_track then takes the table's rate, source "rule")."""
+        if records.split_condition(track.ground_class)[0] != "tree":
+            return None
+        p = np.asarray(track.point_world, dtype=np.float64)[None, :2]
+        if not np.isfinite(p).all():
+            return None
+        best = None
+        for o in self.measured:
+            if o["span_id"] == track.span_id:
+                d = float(_plan_distance(p, o["points_xy"])[0])
+                if d <= self.link_m and (best is None or d < best[0]):
+                    best = (d, o["rate_m_per_year"])
+        return None if best is None else (best[1], "measured")
+
+
+def _plan_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) plan distance (m) from each point of a (N, 2) to the nearest of b (K, 2); inf for no b."""
+    out = np.full(len(a), np.inf)
+    if not len(b):
+        return out
+    for k in range(0, len(a), 256):
+        d2 = ((a[k:k + 256, None, :] - b[None, :, :]) ** 2).sum(axis=2)
+        out[k:k + 256] = np.sqrt(d2.min(axis=1))
+    return out
+
+
+def _rebuild_tracks(store: FindingsStore, ruleset: RuleSet, jset: int, rows: list[dict], cols: dict,
+                    judged: dict, tracker_factory) -> None:
+    """Violation tracks and the growth forecast's trees (``tree@forecast``, as
+    the live engine makes them) of the new set: each run's frames replayed in
+    time order through fresh trackers, every track graded, trees at their
+    measured growth rate where the archive has one (``TreeGrowth``)."""
+    grading = getattr(ruleset, "grading", None) or DEFAULT_GRADING
+    growth = TreeGrowth(store, ruleset, rows, judged["points_world"])
     by_frame: dict[tuple[int, int], list[int]] = {}
     for i, r in enumerate(rows):
         by_frame.setdefault((int(r["run_id"]), int(r["frame_ts"])), []).append(i)
-    trackers: dict[int, object] = {}
+    trackers: dict[int, tuple] = {}
     for (run_id, ts), idx in sorted(by_frame.items()):
         idx = np.asarray(idx)
-        tracker = trackers.setdefault(run_id, tracker_factory())
-
-        def obj(name):
-            return np.array([rows[i][name] for i in idx], dtype=object)
-
-        tracker.update(with_design_rows(FrameJudgement(
-            frame_ts=ts, points_world=pts[idx], conductor_id=obj("conductor_id"),
-            span_id=obj("span_id"), chainage_m=col("chainage_m")[idx],
-            ground_alt_m=col("ground_alt_m")[idx], ground_class=cls[idx],
-            clearance_m=col("clearance_m")[idx], threshold_m=thr[idx], margin_m=mar[idx],
-            observed_depth_m=col("observed_depth_m")[idx], status=status[idx],
-            rules_id=ruleset.id, design_clearance_m=design_c[idx], design_status=dstatus[idx])))
-    n_tracks = 0
-    for run_id, tracker in trackers.items():
-        tracks = tracker.tracks
+        if run_id not in trackers:
+            trackers[run_id] = (tracker_factory(), tracker_factory())
+        tracker, forecast = trackers[run_id]
+        j = FrameJudgement(
+            frame_ts=ts, conductor_id=np.array([rows[i]["conductor_id"] for i in idx], dtype=object),
+            span_id=np.array([rows[i]["span_id"] for i in idx], dtype=object),
+            chainage_m=cols["chainage_m"][idx], ground_alt_m=cols["ground_alt_m"][idx],
+            clearance_m=cols["clearance_m"][idx], observed_depth_m=cols["observed_depth_m"][idx],
+            rules_id=ruleset.id, **{k: v[idx] for k, v in judged.items()})
+        tracker.update(with_design_rows(j))
+        forecast.update(forecast_rows(j, forecast_mask(j, growth.rate_rows[idx], grading.forecast_years)))
+    for run_id, (tracker, forecast) in trackers.items():
+        tracks = [*tracker.tracks, *forecast.tracks]
         for t in tracks:
-            grade_track(t, ruleset)
-        n_tracks += len(tracks)
+            grade_track(t, ruleset, grading, growth.of_track(t))
         if tracks:
             store.write_tracks(jset, run_id, tracks)
-    _carry_partial_tracks(store, ruleset, base, jset, rows, areas)
-    _carry_fall_in(store, ruleset, base, jset)
-
-    return diff_sets(store, base, jset)
 
 
 def _carry_fall_in(store: FindingsStore, ruleset: RuleSet, base: int, jset: int) -> None:
@@ -241,6 +311,29 @@ def _carry_fall_in(store: FindingsStore, ruleset: RuleSet, base: int, jset: int)
                 first_ts=f["first_ts"], last_ts=f["last_ts"], frames=f["frames"]))
     for run_id, findings in by_run.items():
         store.write_fall_in(jset, run_id, findings)
+
+
+def _carry_wind_swing(store: FindingsStore, ruleset: RuleSet, base: int, jset: int) -> None:
+    """Wind-swing findings of the base set judged against the new table's
+    wind_swing rows: the swung geometry (clearances, blowout, design wind)
+    is measured and stays; required distance, margin, status and grade are
+    the new table's. A finding that passes the new row, or whose class has
+    none, is not carried (no finding, not "safe")."""
+    from ..analysis.grading import DEFAULT_GRADING
+    from ..analysis.windswing import finding_from_row, judged
+
+    grading = getattr(ruleset, "grading", None) or DEFAULT_GRADING
+    by_run: dict[int, list] = {}
+    for f in store.wind_swing(judgement_set=base):
+        rule = ruleset.rule_for(f["ground_class"], "wind_swing")
+        if rule is None:
+            continue
+        status, grade = judged(f["clearance_3d_m"], rule.min_distance_m, rule.warning_margin_m, grading)
+        if status is not None:
+            by_run.setdefault(int(f["run_id"]), []).append(finding_from_row(
+                f, required_m=rule.min_distance_m, margin_m=rule.warning_margin_m, status=status, grade=grade))
+    for run_id, findings in by_run.items():
+        store.write_wind_swing(jset, run_id, findings)
 
 
 def _carry_partial_tracks(store: FindingsStore, ruleset: RuleSet, base: int, jset: int, rows, areas) -> None:

@@ -3,7 +3,10 @@
 Everything is inline (CSS, plots as base64 PNG): the file opens offline, with
 no CDN and no external URL. Plots are drawn with matplotlib, imported only
 inside the functions that draw (the core stays importable without it);
-printing to PDF goes through headless Chromium where it is installed.
+printing to PDF goes through headless Chromium where it is installed. The
+HTML comes from the Jinja2 templates in ``templates/`` (autoescaped; jinja2
+imported on first use): this module builds only their view data, plain
+strings of formatted numbers and the base64 plots, and holds no markup.
 
 Data functions (no matplotlib): ``span_summary`` (per span: measurements,
 minimum clearance per class, violations) and ``coverage`` (judged versus
@@ -13,7 +16,7 @@ from __future__ import annotations
 
 import base64
 import datetime as _dt
-import html
+import functools
 import io
 import json
 import math
@@ -31,6 +34,7 @@ from ..arrays import json_value
 from ..errors import ClearanceError, OutputError
 from ..records import SAFE, STATUSES, UNVERIFIED, VIOLATION, WARNING
 from .export import check_output_path, output_failed, temp_path_for, write_atomic
+from .photos import track_photo
 from .store import FindingsStore
 
 NO_SPAN = "(none)"            # measurements outside every span
@@ -313,8 +317,14 @@ def plan_plot(rows: list[dict], tracks: list[dict], corridor=None, flight_path=N
     """Plan view (world x, y relative to the first tower or point): the flight
     path when given ((K, 2) float64 world m), the corridor's spans, towers and
     design conductors when given, conductor points by status, violation tracks.
-    With a corridor, a second panel zooms on the measured stretch.
+    With a corridor, a second panel zooms on the measured stretch. Each panel
+    has a north arrow (grid north: world +y) and a scale bar.
     Returns a base64 PNG."""
+    return _png(plan_figure(rows, tracks, corridor, flight_path))
+
+
+def plan_figure(rows: list[dict], tracks: list[dict], corridor=None, flight_path=None):
+    """The matplotlib Figure of ``plan_plot``."""
     from matplotlib.figure import Figure
 
     xy = np.array([(m["x"], m["y"]) for m in rows if not (_nan(m["x"]) or _nan(m["y"]))]).reshape(-1, 2)
@@ -341,7 +351,34 @@ def plan_plot(rows: list[dict], tracks: list[dict], corridor=None, flight_path=N
                          + "conductor points and findings", fontsize=9)
             if ax.get_legend_handles_labels()[0]:
                 ax.legend(fontsize=7, loc="best", markerscale=2)
-    return _png(fig)
+    for ax in axes:
+        _north_arrow_and_scale(ax)
+    return fig
+
+
+def _nice_length(span_m: float) -> float:
+    """A round scale-bar length (1, 2 or 5 x 10^k m) near a fifth of ``span_m``."""
+    target = max(span_m / 5.0, 1e-3)
+    k = 10.0 ** math.floor(math.log10(target))
+    return max((f * k for f in (1.0, 2.0, 5.0, 10.0) if f * k <= target), default=k)
+
+
+def _north_arrow_and_scale(ax) -> None:
+    """Grid north arrow (world +y is up in every plan panel) at the top right,
+    a scale bar in data metres at the bottom left, both in axes coordinates."""
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    ax.apply_aspect()      # the final limits of an equal-aspect panel
+    lo, hi = ax.get_xlim()
+    length = _nice_length(abs(hi - lo))
+    ax.annotate("N", xy=(0.955, 0.97), xytext=(0.955, 0.80), xycoords="axes fraction",
+                textcoords="axes fraction", ha="center", va="center", fontsize=9, fontweight="bold",
+                arrowprops={"arrowstyle": "-|>", "color": "k", "linewidth": 1.2}, gid="north-arrow")
+    bar = AnchoredSizeBar(ax.transData, length, f"{length:g} m", "lower left", pad=0.4, borderpad=0.6,
+                          sep=3, frameon=True, size_vertical=0, fontproperties={"size": 7})
+    bar.set_gid("scale-bar")
+    bar.patch.set_alpha(0.8)
+    ax.add_artist(bar)
 
 
 def _draw_plan(ax, rows, tracks, corridor, flight_path, origin) -> None:
@@ -379,6 +416,151 @@ def _draw_plan(ax, rows, tracks, corridor, flight_path, origin) -> None:
     ax.set_xlabel(f"x - {origin[0]:.0f} [m]")
     ax.set_ylabel(f"y - {origin[1]:.0f} [m]")
     ax.grid(True, linewidth=0.3)
+
+
+def _span_frame(span, rows: list[dict]):
+    """(origin (2,), unit along (2,)) of a span's plan strip: the corridor's
+    span axis, else the principal axis of the measured points (None: none)."""
+    if span is not None:
+        return np.asarray(span.line.coords[0], dtype=np.float64), span.direction
+    xy = np.array([(m["x"], m["y"]) for m in rows if not (_nan(m["x"]) or _nan(m["y"]))]).reshape(-1, 2)
+    ch = np.array([m["chainage_m"] for m in rows if not (_nan(m["x"]) or _nan(m["y"]))])
+    if len(xy) < 2:
+        return None
+    c = xy.mean(axis=0)
+    u = np.linalg.svd(xy - c, full_matrices=False)[2][0]
+    if np.corrcoef((xy - c) @ u, ch)[0, 1] < 0:      # along the chainage, not against it
+        u = -u
+    # origin: where the fitted axis reads chainage 0
+    return c - u * float(np.mean(ch - (xy - c) @ u)), u
+
+
+def _lateral(xy, origin, u) -> np.ndarray:
+    """Signed plan offset (m) of world xy points from a span axis, left of travel positive."""
+    d = np.asarray(xy, dtype=np.float64).reshape(-1, 2) - origin
+    return u[0] * d[:, 1] - u[1] * d[:, 0]
+
+
+def span_sheet_figure(span_id: str, rows: list[dict], tracks: list[dict], corridor=None):
+    """Plan-and-profile sheet of one span (one printed page): a plan strip on
+    top (lateral offset from the span axis vs chainage: design conductors,
+    towers, measured conductor points by status, violation tracks) and the
+    profile below (height vs chainage: conductor, surface below, the highest
+    surface the rule allows, violations). Both share one chainage axis."""
+    from matplotlib.figure import Figure
+
+    span = None if corridor is None else next((s for s in corridor.spans if s.id == span_id), None)
+    pts = [m for m in rows if not (_nan(m["chainage_m"]) or _nan(m["x"]) or _nan(m["y"]))]
+    fig = Figure(figsize=(10, 11), dpi=100)
+    plan, prof = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [1, 1.7], "hspace": 0.08})
+    frame = _span_frame(span, pts)
+    if span is not None:
+        lo, hi = 0.0, float(span.length_m)
+    elif pts:
+        lo, hi = min(m["chainage_m"] for m in pts), max(m["chainage_m"] for m in pts)
+    else:
+        lo, hi = 0.0, 1.0
+    _sheet_plan(plan, span, corridor, pts, tracks, frame)
+    _sheet_profile(prof, span, corridor, pts, tracks)
+    hi = hi if hi > lo else lo + 1.0
+    plan.set_xlim(lo - 0.015 * (hi - lo), hi + 0.015 * (hi - lo))   # the towers not cut at the edges
+    title = f"span {span_id}"
+    if span is not None:
+        title += f": tower {span.from_id} to {span.to_id}, {span.length_m:.1f} m, azimuth {span.azimuth_deg:.1f}° (grid)"
+    plan.set_title(title, fontsize=10)
+    prof.set_xlabel("chainage along the span [m]")
+    return fig
+
+
+def _sheet_plan(ax, span, corridor, pts, tracks, frame) -> None:
+    if frame is None:
+        ax.text(0.5, 0.5, "no plan position measured", transform=ax.transAxes, ha="center", color="#666")
+        return
+    origin, u = frame
+    if span is not None:
+        ch = np.linspace(0.0, span.length_m, 60)
+        labels: dict[float, list[str]] = defaultdict(list)   # conductors stacked in plan share a label
+        for c in (c for c in corridor.conductors if c.span_id == span.id):
+            off = _lateral(c.points_world(ch)[:, :2], origin, u)
+            ax.plot(ch, off, color="#bbb", linewidth=0.8)
+            labels[round(float(off[len(off) // 2]) * 2) / 2].append(c.id)
+        for off, ids in labels.items():
+            ax.annotate(", ".join(ids), (span.length_m / 2, off), xytext=(0, 2), textcoords="offset points",
+                        ha="center", fontsize=6, color="#777")
+        for tid, ch in ((span.from_id, 0.0), (span.to_id, span.length_m)):
+            ax.plot([ch], [0.0], marker="^", color="k", markersize=8)
+            ax.annotate(tid, (ch, 0.0), xytext=(4, 4), textcoords="offset points", fontsize=8)
+    for status in (SAFE, UNVERIFIED, WARNING, VIOLATION):
+        sel = [m for m in pts if m["status"] == status]
+        if sel:
+            ax.scatter([m["chainage_m"] for m in sel], _lateral([(m["x"], m["y"]) for m in sel], origin, u),
+                       s=3 if status in (SAFE, UNVERIFIED) else 10, color=STATUS_COLORS[status],
+                       label=status, linewidths=0)
+    for t in tracks:
+        p = t["point_world"]
+        if np.isfinite(p[:2]).all() and not _nan(t["chainage_m"]):
+            ax.scatter([t["chainage_m"]], _lateral(p[:2], origin, u), s=90, marker="X", color="#8b0000",
+                       edgecolors="white", linewidths=0.8, zorder=5)
+            ax.annotate(t["id"], (t["chainage_m"], _lateral(p[:2], origin, u)[0]), xytext=(6, -10),
+                        textcoords="offset points", fontsize=7, color="#8b0000")
+    ax.set_ylabel("offset from the span axis [m]\n(left of travel +)", fontsize=8)
+    ax.grid(True, linewidth=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="upper right", ncol=4, markerscale=2)
+
+
+def _sheet_profile(ax, span, corridor, pts, tracks) -> None:
+    if span is not None:
+        ch = np.linspace(0.0, span.length_m, 120)
+        for i, c in enumerate(c for c in corridor.conductors if c.span_id == span.id):
+            ax.plot(ch, c.height_at(ch), color="#bbb", linewidth=0.8, label="design conductors" if i == 0 else None)
+        towers = [corridor.tower(span.from_id), corridor.tower(span.to_id)]
+        ax.plot([0.0, span.length_m], [t.ground_alt_m for t in towers], linestyle="none", marker="s",
+                color="#6b4f2a", markersize=5, label="ground at the towers")
+    if pts:
+        ch = np.array([m["chainage_m"] for m in pts])
+        z = np.array([m["z"] for m in pts], dtype=np.float64)
+        g = np.array([np.nan if _nan(m["ground_alt_m"]) else m["ground_alt_m"] for m in pts])
+        thr = np.array([np.nan if _nan(m["threshold_m"]) else m["threshold_m"] for m in pts])
+        ax.scatter(ch, z, s=3, color="#1f77b4", linewidths=0, label="conductor (measured)")
+        ax.scatter(ch[np.isfinite(g)], g[np.isfinite(g)], s=3, color="#8c6d31", linewidths=0,
+                   label="surface below")
+        allowed = _allowed_surface(ch, z - thr)
+        if allowed is not None:
+            ax.plot(*allowed, color="#d62728", linestyle="--", linewidth=1,
+                    label="highest surface allowed (conductor - required distance)")
+        viol = np.array([m["status"] == VIOLATION for m in pts]) & np.isfinite(g)
+        if viol.any():
+            ax.scatter(ch[viol], g[viol], s=14, marker="x", color=STATUS_COLORS[VIOLATION], linewidths=0.9,
+                       label="violation")
+    for t in tracks:
+        p = t["point_world"]
+        if np.isfinite(p[2]) and not _nan(t["chainage_m"]) and not _nan(t["min_clearance_m"]):
+            ax.plot([t["chainage_m"]] * 2, [p[2], p[2] - t["min_clearance_m"]], color="#8b0000", linewidth=1.5)
+            ax.annotate(t["id"], (t["chainage_m"], p[2]), xytext=(4, 4), textcoords="offset points",
+                        fontsize=7, color="#8b0000")
+    ax.set_ylabel("height [m]")
+    ax.grid(True, linewidth=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="lower left", ncol=2, markerscale=2)
+
+
+def _allowed_surface(ch: np.ndarray, allowed: np.ndarray, bin_m: float = 1.0):
+    """(chainage, height) of the highest surface the rule allows, per 1 m bin:
+    the lowest conductor point minus its required distance (None: no threshold)."""
+    ok = np.isfinite(allowed) & np.isfinite(ch)
+    if not ok.any():
+        return None
+    b = np.floor(ch[ok] / bin_m).astype(np.int64)
+    order = np.argsort(b, kind="stable")
+    b, a = b[order], allowed[ok][order]
+    first = np.flatnonzero(np.r_[True, np.diff(b) > 0])
+    return (b[first] + 0.5) * bin_m, np.minimum.reduceat(a, first)
+
+
+def span_sheet_plot(span_id: str, rows: list[dict], tracks: list[dict], corridor=None) -> str:
+    """``span_sheet_figure`` as a base64 PNG."""
+    return _png(span_sheet_figure(span_id, rows, tracks, corridor))
 
 
 def geometry_thumbnail(track: dict, rows: list[dict], *, pad_m: float = 6.0) -> str:
@@ -431,34 +613,42 @@ def geometry_thumbnail(track: dict, rows: list[dict], *, pad_m: float = 6.0) -> 
 
 
 # --------------------------------------------------------------------------
-# HTML
+# HTML: Jinja2 templates (audit/templates/); the Python side builds view data
+# (plain strings of formatted numbers, base64 PNGs), the templates all markup.
 # --------------------------------------------------------------------------
 
-_CSS = """
-body{font-family:system-ui,-apple-system,'Segoe UI',Roboto,Arial,sans-serif;margin:24px;color:#222;
-max-width:1200px}
-h1{font-size:1.6em;margin-bottom:0}h2{border-bottom:2px solid #ddd;padding-bottom:4px;margin-top:2em}
-h3{margin-top:1.4em}.muted{color:#666;font-size:.9em}
-table{border-collapse:collapse;margin:.6em 0;font-size:.88em}
-th,td{border:1px solid #ccc;padding:3px 7px;text-align:left;vertical-align:top}
-th{background:#f2f2f2}td.num{text-align:right;font-variant-numeric:tabular-nums}
-.violation{color:#b00000;font-weight:600}.warning{color:#c06000}.safe{color:#237a23}
-.unverified{color:#777}.confirmed{color:#8b0000;font-weight:600}.suspected{color:#a07000}
-.accepted{background:#fde2e2}.rejected{background:#e2f0e2;text-decoration:line-through}
-img.plot{max-width:100%;border:1px solid #eee}img.thumb{width:240px}
-td code{word-break:break-all}
-pre{background:#f7f7f7;border:1px solid #e3e3e3;padding:8px;font-size:.8em;overflow-x:auto}
-.bar{display:inline-block;height:10px;background:#2ca02c;vertical-align:middle}
-.barbg{display:inline-block;width:120px;height:10px;background:#e0e0e0;vertical-align:middle}
-@media print{h2{page-break-before:auto}.span-section{page-break-inside:avoid}body{margin:0;max-width:none}
-table{font-size:.68em}th,td{padding:2px 4px}.violations-table{width:100%}
-.violations-table td,.manifest-table td{word-break:break-word}img.thumb{width:130px}}
-"""
 PAPERS = {"a4": "A4", "letter": "letter"}         # CSS @page sizes for --paper
+SECTIONS = ("summary", "flight", "violations", "fall_in", "wind_swing", "plan", "spans", "sheets", "reviews", "history",
+            "manifest", "signoff")
+WORST_N = 5                                     # violations listed in the executive summary
+
+
+def _is_number(text) -> bool:
+    """A cell that reads as a number (right-aligned in tables)."""
+    try:
+        float(text)
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
+@functools.lru_cache(maxsize=1)
+def _templates():
+    """The report's Jinja2 environment (autoescaped), built once."""
+    try:
+        import jinja2
+    except ImportError:
+        raise ClearanceError("the report needs jinja2: pip install 'clearance-engine[audit]'") from None
+    env = jinja2.Environment(loader=jinja2.PackageLoader("clearance_engine.audit", "templates"),
+                             autoescape=True, undefined=jinja2.StrictUndefined,
+                             trim_blocks=True, lstrip_blocks=True)
+    env.tests["numeric"] = _is_number
+    return env
 
 
 def _e(v) -> str:
-    return html.escape("-" if v is None else str(v))
+    """A value as the report shows it ("-" for None); the template escapes it."""
+    return "-" if v is None else str(v)
 
 
 def _m(v, digits: int = 2) -> str:
@@ -471,24 +661,6 @@ def _ts(ts_ns) -> str:
     sec, ns = divmod(int(ts_ns), 1_000_000_000)
     t = _dt.datetime.fromtimestamp(sec, _dt.timezone.utc)
     return t.strftime("%Y-%m-%d %H:%M:%S") + f".{ns // 1_000_000:03d} UTC"
-
-
-def _table(headers, rows, *, cls: str = "", row_classes=None) -> str:
-    out = [f'<table class="{cls}"><thead><tr>' + "".join(f"<th>{html.escape(h)}</th>" for h in headers)
-           + "</tr></thead><tbody>"]
-    for i, r in enumerate(rows):
-        rc = f' class="{row_classes[i]}"' if row_classes and row_classes[i] else ""
-        out.append(f"<tr{rc}>" + "".join(f"<td{_num_class(c)}>{c}</td>" for c in r) + "</tr>")
-    out.append("</tbody></table>")
-    return "".join(out)
-
-
-def _num_class(cell: str) -> str:
-    try:
-        float(cell)
-        return ' class="num"'
-    except (TypeError, ValueError):
-        return ""
 
 
 def _parse_rules_id(rules_id: str) -> tuple:
@@ -514,359 +686,346 @@ class _Report:
     tracks: list
     summary: dict
     cover: list
-    counts: dict
-    track_counts: dict
-    info: dict
     frames_all: list
-    warnings: list
     no_meas: str
     by_span: dict
     bin_m: float
     m0: object
 
 
+def _gather(store: FindingsStore, jset: int | None, corridor, bin_m: float) -> _Report:
+    from .register import coverage_rows     # register reads this module's coverage()
+
+    runs = store.runs()
+    manifests = [store.manifest(r["id"]) for r in runs]
+    rows = [] if jset is None else store.measurements(judgement_set=jset)
+    frames_all = [f for r in runs for f in store.frames(r["id"])]
+    by_span: dict[str, list[dict]] = defaultdict(list)
+    for m in rows:
+        by_span[NO_SPAN if m["span_id"] is None else m["span_id"]].append(m)
+    return _Report(
+        store, jset, corridor, runs, manifests, rows,
+        [] if jset is None else store.tracks(judgement_set=jset),
+        span_summary(store, jset, measurements=rows),
+        coverage_rows(store, corridor, jset, bin_m=bin_m, measurements=rows), frames_all,
+        # A span without a measurement was not flown only when no frame set was
+        # recorded at all; otherwise it may have been flown and judged nothing.
+        "(not flown)" if not frames_all else "(no measurement)",
+        by_span, bin_m, manifests[0] if manifests else None)
+
+
 def build_report(store: FindingsStore, *, judgement_set: int | None = None, corridor="auto",
-                 bin_m: float = 1.0, title: str | None = None, paper: str = "a4") -> str:
+                 bin_m: float = 1.0, title: str | None = None, paper: str = "a4",
+                 inspector: str | None = None, reviewer: str | None = None) -> str:
     """The report's HTML text (self-contained).
 
     corridor: a corridor.Corridor, None (draw without one) or "auto" (the
     one kept with the findings, see load_corridor_of). bin_m: coverage bin
     along the span, metres. paper: "a4" or "letter", the printed page size.
+    inspector, reviewer: names printed in the sign-off block (None: a blank line).
     """
     if paper not in PAPERS:
         raise ClearanceError(f"paper '{paper}': one of {', '.join(PAPERS)}")
     jset = _resolve(store, judgement_set)
     if corridor == "auto":
         corridor = load_corridor_of(store)
-    runs = store.runs()
-    manifests = [store.manifest(r["id"]) for r in runs]
-    rows = [] if jset is None else store.measurements(judgement_set=jset)
-    tracks = [] if jset is None else store.tracks(judgement_set=jset)
-    summary = span_summary(store, jset, measurements=rows)
-    cover = coverage(store, jset, bin_m=bin_m, corridor=corridor, measurements=rows)
-    counts, track_counts = store.status_counts(jset)
-    info = store.summary()
-    frames_all = [f for r in runs for f in store.frames(r["id"])]
-    warnings = health_warnings(store)
-    # A span without a measurement was not flown only when no frame set was
-    # recorded at all; otherwise it may have been flown and judged nothing.
-    no_meas = "(not flown)" if not frames_all else "(no measurement)"
-    by_span: dict[str, list[dict]] = defaultdict(list)
-    for m in rows:
-        by_span[NO_SPAN if m["span_id"] is None else m["span_id"]].append(m)
-    parts: list[str] = []
-    add = parts.append
-    name = title or f"Clearance inspection report: {store.path.name}"
-    add(f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{_e(name)}</title>"
-        f"<style>{_CSS}@page{{size:{PAPERS[paper]};margin:12mm}}</style></head><body>")
-    now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-    add(f"<h1>{_e(name)}</h1><p class='muted'>generated {_e(now)}"
-        f" from {_e(store.path)}; judgement set {_e(jset)}</p>")
+    r = _gather(store, jset, corridor, bin_m)
+    from ..fleet.history import report_section
 
-    r = _Report(store, jset, corridor, runs, manifests, rows, tracks, summary, cover, counts, track_counts,
-                info, frames_all, warnings, no_meas, by_span, bin_m, manifests[0] if manifests else None)
-    for section in (_flight_section, _violations_section, _fall_in_section, _plan_section, _spans_section,
-                    _reviews_section, _history_section, _manifest_section):
-        text = section(r)
-        if text:
-            add(text)
-    add("</body></html>")
-    return "\n".join(parts)
+    view = {"title": title or f"Clearance inspection report: {store.path.name}",
+            "paper": PAPERS[paper], "store_path": str(store.path), "jset": _e(jset),
+            "generated": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "flight": _flight_view(r), "violations": _violations_view(r), "fall_in": _fall_in_view(r),
+            "wind_swing": _wind_swing_view(r),
+            "plan": _plan_view(r), "spans": _spans_view(r), "reviews": _reviews_view(r.store),
+            "history": report_section(store), "manifest": _manifest_view(r), "summary": _summary_view(r),
+            "sheets": _sheets_view(r), "signoff": {"inspector": inspector or "", "reviewer": reviewer or ""}}
+    view["sections"] = [s for s in SECTIONS if view[s] is not None]
+    return _templates().get_template("report.html.j2").render(view)
 
 
-def _flight_section(r: _Report) -> str:
+def _flight_view(r: _Report) -> dict:
     """Flight and rules: the flight table, warnings, rule tables, counts, design condition."""
-    parts: list[str] = []
-    add = parts.append
-    store = r.store
-    jset = r.jset
-    runs = r.runs
-    manifests = r.manifests
-    rows = r.rows
-    counts = r.counts
-    track_counts = r.track_counts
-    info = r.info
-    frames_all = r.frames_all
-    warnings = r.warnings
-    m0 = r.m0
-    add("<h2 id='summary'>Flight and rules</h2>")
-    ts = [f["frame_ts"] for f in frames_all]
-    flight = [
-        ("line", _e(m0.corridor_line_id) if m0 else "-"),
-        ("corridor model", (_e(m0.corridor_path)
-                            + f" <span class='muted'>sha256 {_e(m0.corridor_sha256[:16])}"
-                            + ("; kept in the store" if store.corridor_copy(m0.corridor_sha256) else "")
-                            + "</span>")
-         if m0 else "-"),
-        ("local CRS", _e(m0.local_crs) if m0 else "-"),
-        ("runs", _e(len(runs))),
-        ("frames", f"{len(frames_all)} ({info['degraded_frames']} degraded)"),
-        ("first / last frame", f"{_e(_ts(min(ts)))} / {_e(_ts(max(ts)))}" if ts else "-"),
-        ("measurements", _e(len(rows))),
-        ("software", _e(m0.software_version) if m0 else "-"),
-    ]
-    add("<table id='flight-table'>" + "".join(f"<tr><th>{_e(k)}</th><td>{v}</td></tr>" for k, v in flight)
-        + "</table>")
-    if warnings:
-        add("<ul id='warnings'>" + "".join(f"<li class='violation'>warning: {_e(w)}</li>"
-                                           for w in warnings) + "</ul>")
-    sets = store.judgement_sets()
-    live_rules = {m.rules_id: m for m in manifests}
-    rule_rows = []
-    for s in sets:
+    store, m0 = r.store, r.m0
+    ts = [f["frame_ts"] for f in r.frames_all]
+    live_rules = {m.rules_id: m for m in r.manifests}
+    rule_sets = []
+    for s in store.judgement_sets():
         std, prof, kv, sha = _parse_rules_id(s["rules_id"])
         man = live_rules.get(s["rules_id"])
         if man is not None:
             std, prof = man.rules_standard, man.rules_profile
             kv, sha = f"{man.voltage_kv:g}", man.rules_sha256
-        current = " <b>(this report)</b>" if s["id"] == jset else ""
-        rule_rows.append([f"{s['id']}{current}", _e(s["source"]), _e(std), _e(prof), _e(kv),
-                          f"<code>{_e(s['rules_id'])}</code>", f"<code>{_e(sha)}</code>",
-                          _e(s["created_at"]), _e(s["note"])])
-    add("<h3>Rule tables (judgement sets)</h3>")
-    add(_table(["set", "source", "standard", "profile", "voltage kV", "rules id", "rule file sha256",
-                "created", "note"], rule_rows, cls="rules-table"))
-    add("<h3>Status counts</h3>")
-    add(_table(list(STATUSES) + list(track_counts), [[str(counts[s]) for s in STATUSES]
-                                                     + [str(v) for v in track_counts.values()]]))
-    analysis = store.analysis_summary(jset)
-    order = grade_order_of(analysis)
-    add("<h3 id='design'>Design condition</h3>")
-    drows = []
+        rule_sets.append({"id": str(s["id"]), "current": s["id"] == r.jset, "source": _e(s["source"]),
+                          "standard": _e(std), "profile": _e(prof), "voltage_kv": _e(kv),
+                          "rules_id": _e(s["rules_id"]), "sha256": _e(sha), "created": _e(s["created_at"]),
+                          "note": _e(s["note"])})
+    analysis = store.analysis_summary(r.jset)
+    design = []
     for ra in analysis["design"]:
         d = ra["design"] or {}
-        if d.get("available"):
-            text = (f"design_clearance_m at each rule's design condition, from a survey conductor "
-                    f"temperature of {d['survey_temp_c']:.1f} °C ({_e(d.get('how'))})")
-        else:
-            text = f"design_clearance_m null: {_e(d.get('reason'))}"
-        drows.append([str(ra["run_id"]), text, _e(ra.get("grading_source"))])
-    add(_table(["run", "design clearance", "grading"], drows or [["-", "no run recorded", "-"]],
-               cls="design-table"))
-    grades = analysis["grades"]
-    add(_table(["grade"] + [g for g in order if g in grades] + [g for g in grades if g not in order],
-               [["tracks"] + [str(grades[g]) for g in order if g in grades]
-                + [str(grades[g]) for g in grades if g not in order]], cls="grades-table"))
-
-    return "\n".join(parts)
-
-
-def _violations_section(r: _Report) -> str:
-    """Violations by severity, worst first, each with its evidence sketch."""
-    parts: list[str] = []
-    add = parts.append
-    store = r.store
-    jset = r.jset
-    tracks = r.tracks
-    by_span = r.by_span
-    order = grade_order_of(store.analysis_summary(jset))
-    add("<h2 id='violations'>Violations by severity</h2>")
-    if tracks:
-        add("<p class='muted'>Worst first: deficit = threshold - minimum clearance. Tracks whose top was "
-            "not observed (minimum unknown) come last. No image evidence is stored yet: each thumbnail "
-            "is a sketch of the stored measurement geometry (conductor points of the frames that saw "
-            "the obstacle, the surface observed below, the plumb line of the minimum and the column "
-            "observed under it).</p>")
-        vrows, vcls = [], []
-        rank = {g: k for k, g in enumerate(order)}
-        for i, t in enumerate(sorted(tracks, key=lambda t: (rank.get(t.get("grade"), len(rank)),
-                                                            *severity(t))), 1):
-            deficit = None if _nan(t["min_clearance_m"]) else t["threshold_m"] - t["min_clearance_m"]
-            review = _e(t["review"]) + (f": {_e(t['review_note'])}" if t["review_note"] else "")
-            thumb = geometry_thumbnail(t, by_span[NO_SPAN if t["span_id"] is None else t["span_id"]])
-            vrows.append([str(i), f"<code>{_e(t['id'])}</code>",
-                          f"<span class='{_e(t['status'])}'>{_e(t['status'])}</span>",
-                          _e(t.get("grade") or "-"), _e(t.get("condition", "survey")),
-                          _e(t["ground_class"]), _e(t["span_id"]), _m(t["chainage_m"], 1),
-                          "unknown (top unseen)" if _nan(t["min_clearance_m"]) else _m(t["min_clearance_m"]),
-                          _m(t["threshold_m"]), _m(deficit), str(t["frames"]),
-                          f"{_e(_ts(t['first_ts']))}<br>{_e(_ts(t['last_ts']))}", review,
-                          f"<img class='thumb' alt='evidence {_e(t['id'])}' "
-                          f"src='data:image/png;base64,{thumb}'>"])
-            vcls.append(f"violation-row {t['review'] or ''}".strip())
-        add(_table(["#", "track", "status", "grade", "found at", "class", "span", "chainage m",
-                    "min clearance m",
-                    "threshold m", "deficit m", "frames", "first / last seen", "review", "evidence"],
-                   vrows, cls="violations-table", row_classes=vcls))
-    else:
-        add("<p id='no-violations'>No violation tracks in this judgement set.</p>")
-
-    return "\n".join(parts)
+        design.append({"run": str(ra["run_id"]), "available": bool(d.get("available")),
+                       "survey_temp_c": f"{d['survey_temp_c']:.1f}" if d.get("available") else "",
+                       "how": _e(d.get("how")), "reason": _e(d.get("reason")),
+                       "grading": _e(ra.get("grading_source"))})
+    return {
+        "line": _e(m0.corridor_line_id) if m0 else "-",
+        "corridor": None if m0 is None else {
+            "path": _e(m0.corridor_path), "sha256_16": _e(m0.corridor_sha256[:16]),
+            "kept": bool(store.corridor_copy(m0.corridor_sha256))},
+        "local_crs": _e(m0.local_crs) if m0 else "-", "runs": str(len(r.runs)),
+        "frames": str(len(r.frames_all)), "degraded_frames": str(store.summary()["degraded_frames"]),
+        "first_frame": _ts(min(ts)) if ts else None, "last_frame": _ts(max(ts)) if ts else None,
+        "measurements": str(len(r.rows)), "software": _e(m0.software_version) if m0 else "-",
+        "warnings": health_warnings(store), "rule_sets": rule_sets,
+        "counts": _count_columns(store, r.jset),
+        "design": design or [{"run": "-", "available": None, "grading": "-"}],
+        "grades": _grade_columns(analysis)}
 
 
-def _fall_in_section(r: _Report) -> str:
-    """Fall-in risk and the growth forecast."""
-    parts: list[str] = []
-    add = parts.append
-    store = r.store
-    jset = r.jset
-    add("<h2 id='fall-in'>Fall-in risk</h2>")
+def _count_columns(store: FindingsStore, jset) -> dict:
+    """Measurements per status, then tracks per state: headers and one row of counts."""
+    counts, track_counts = store.status_counts(jset)
+    return {"headers": list(STATUSES) + list(track_counts),
+            "row": [str(counts[s]) for s in STATUSES] + [str(v) for v in track_counts.values()]}
+
+
+def _grade_columns(analysis: dict) -> dict:
+    """Tracks per grade, most severe first (grades outside the order after)."""
+    order, grades = grade_order_of(analysis), analysis["grades"]
+    names = [g for g in order if g in grades] + [g for g in grades if g not in order]
+    return {"names": names, "counts": [str(grades[g]) for g in names]}
+
+
+def _ordered_tracks(r: _Report) -> list[dict]:
+    """Violation tracks, worst grade first, then by deficit (``severity``)."""
+    rank = {g: k for k, g in enumerate(grade_order_of(r.store.analysis_summary(r.jset)))}
+    return sorted(r.tracks, key=lambda t: (rank.get(t.get("grade"), len(rank)), *severity(t)))
+
+
+def _violations_view(r: _Report) -> list[dict]:
+    """Violation tracks in ``_ordered_tracks`` order, each with its evidence sketch."""
+    out = []
+    for i, t in enumerate(_ordered_tracks(r), 1):
+        deficit = None if _nan(t["min_clearance_m"]) else t["threshold_m"] - t["min_clearance_m"]
+        out.append({
+            "rank": str(i), "id": _e(t["id"]), "status": _e(t["status"]), "grade": _e(t.get("grade") or "-"),
+            "condition": _e(t.get("condition", "survey")), "ground_class": _e(t["ground_class"]),
+            "span_id": _e(t["span_id"]), "chainage_m": _m(t["chainage_m"], 1),
+            "min_clearance_m": "unknown (top unseen)" if _nan(t["min_clearance_m"]) else _m(t["min_clearance_m"]),
+            "threshold_m": _m(t["threshold_m"]), "deficit_m": _m(deficit), "frames": str(t["frames"]),
+            "first_seen": _ts(t["first_ts"]), "last_seen": _ts(t["last_ts"]),
+            "review": _e(t["review"]) + (f": {t['review_note']}" if t["review_note"] else ""),
+            "row_class": f"violation-row {t['review'] or ''}".strip(),
+            "thumbnail_png": geometry_thumbnail(t, r.by_span[NO_SPAN if t["span_id"] is None else t["span_id"]]),
+            "photo": _photo_view(r.store, t["id"])})
+    return out
+
+
+def _photo_view(store: FindingsStore, track_id) -> dict | None:
+    """The track's photo (audit/photos.track_photo) as base64 JPEG with its caption."""
+    photo = track_photo(store, track_id)
+    if photo is None:
+        return None
+    return {"jpeg_b64": base64.b64encode(photo["jpeg"]).decode("ascii"),
+            "caption": f"{photo['camera']}, {_ts(photo['frame_ts'])}, {photo['kept']}"}
+
+
+def _fall_in_view(r: _Report) -> dict:
+    """Fall-in findings (largest excess first) and the growth forecast (soonest first)."""
+    store, jset = r.store, r.jset
     falls = [] if jset is None else store.fall_in(judgement_set=jset)
-    if falls:
-        add("<p class='muted'>Trees beside the line whose height exceeds their horizontal distance to the "
-            "nearest conductor minus the margin (the class's sideways distance of the rule table).</p>")
-        add(_table(["finding", "span", "chainage m", "conductor", "tree height m", "distance m", "margin m",
-                    "excess m", "frames"],
-                   [[f"<code>{_e(f['id'])}</code>", _e(f["span_id"]), _m(f["chainage_m"], 1),
-                     _e(f["conductor_id"]), _m(f["tree_height_m"], 1), _m(f["horizontal_distance_m"], 1),
-                     _m(f["margin_m"], 1), _m(f["excess_m"], 1), str(f["frames"])]
-                    for f in sorted(falls, key=lambda f: -f["excess_m"])], cls="fall-in-table"))
-    else:
-        add("<p id='no-fall-in'>No fall-in risk found.</p>")
-    add("<h2 id='forecast'>Growth forecast</h2>")
     fcs = [] if jset is None else store.tracks(judgement_set=jset, condition="forecast")
-    if fcs:
-        add(_table(["tree", "span", "chainage m", "min clearance m", "threshold m", "years to violation",
-                    "growth m/year", "grade"],
-                   [[f"<code>{_e(t['id'])}</code>", _e(t["span_id"]), _m(t["chainage_m"], 1),
-                     _m(t["min_clearance_m"]), _m(t["threshold_m"]), _m(t["years_to_violation"], 1),
-                     _m(t["growth_m_per_year"]), _e(t["grade"] or "-")]
-                    for t in sorted(fcs, key=lambda t: t["years_to_violation"])], cls="forecast-table"))
-    else:
-        add("<p id='no-forecast'>No tree due to break its rule within the forecast window.</p>")
-
-    return "\n".join(parts)
-
-
-def _plan_section(r: _Report) -> str:
-    """The plan view."""
-    parts: list[str] = []
-    add = parts.append
-    rows = r.rows
-    tracks = r.tracks
-    corridor = r.corridor
-    m0 = r.m0
-    add("<h2 id='plan'>Plan view</h2>")
-    flight_path = (m0.extra.get("flight_path_world") if m0 is not None else None)
-    if flight_path is None:
-        add("<p class='muted'>The run manifest records no flight path: the plan shows the corridor"
-            + (" model" if corridor is not None else " (model not found)")
-            + ", the measured conductor points by status and the violation tracks.</p>")
-    add(f"<img class='plot' alt='plan view' src='data:image/png;base64,"
-        f"{plan_plot(rows, tracks, corridor, flight_path)}'>")
-
-    return "\n".join(parts)
+    return {
+        "falls": [{"id": _e(f["id"]), "span_id": _e(f["span_id"]), "chainage_m": _m(f["chainage_m"], 1),
+                   "conductor_id": _e(f["conductor_id"]), "tree_height_m": _m(f["tree_height_m"], 1),
+                   "horizontal_distance_m": _m(f["horizontal_distance_m"], 1), "margin_m": _m(f["margin_m"], 1),
+                   "excess_m": _m(f["excess_m"], 1), "frames": str(f["frames"])}
+                  for f in sorted(falls, key=lambda f: -f["excess_m"])],
+        "forecast": [{"id": _e(t["id"]), "span_id": _e(t["span_id"]), "chainage_m": _m(t["chainage_m"], 1),
+                      "min_clearance_m": _m(t["min_clearance_m"]), "threshold_m": _m(t["threshold_m"]),
+                      "years_to_violation": _m(t["years_to_violation"], 1),
+                      "growth_m_per_year": _m(t["growth_m_per_year"]), "grade": _e(t["grade"] or "-")}
+                     for t in sorted(fcs, key=lambda t: t["years_to_violation"])]}
 
 
-def _spans_section(r: _Report) -> str:
-    """Per span: counts, minimum clearances, profile, coverage and re-fly list."""
-    parts: list[str] = []
-    add = parts.append
-    summary = r.summary
-    cover = r.cover
-    by_span = r.by_span
-    bin_m = r.bin_m
-    no_meas = r.no_meas
-    add("<h2 id='spans'>Spans</h2>")
+def _wind_swing_view(r: _Report) -> dict:
+    """Wind-swing findings (largest deficit first), each run's wind model or
+    why it judged none, and how much of the swing band was seen."""
+    store, jset = r.store, r.jset
+    finds = [] if jset is None else store.wind_swing(judgement_set=jset)
+    runs = []
+    for ra in store.run_analysis():
+        ws = (ra["design"] or {}).get("wind_swing")
+        if ws is None:
+            continue
+        judged = ws.get("available") and not ws.get("reason")
+        runs.append({"run_id": str(ra["run_id"]),
+                     "text": (f"design wind {ws['design_wind_ms']:g} m/s ({ws.get('wind_source')})" if judged
+                              else f"not judged: {ws.get('reason')}")})
+    seen = store.wind_swing_observed()
+    return {
+        "runs": runs, "observed_m": f"{seen['observed_m']:.0f}", "swung_m": f"{seen['swung_m']:.0f}",
+        "findings": [{"id": _e(f["id"]), "status": _e(f["status"]), "grade": _e(f["grade"] or "-"),
+                      "span_id": _e(f["span_id"]), "chainage_m": _m(f["chainage_m"], 1),
+                      "conductor_id": _e(f["conductor_id"]), "ground_class": _e(f["ground_class"]),
+                      "clearance_3d_m": _m(f["clearance_3d_m"]),
+                      "horizontal_clearance_m": _m(f["horizontal_clearance_m"]), "required_m": _m(f["required_m"]),
+                      "deficit_m": _m(f["deficit_m"]), "blowout_deg": _m(f["blowout_deg"], 1),
+                      "design_wind_ms": _m(f["design_wind_ms"], 1), "frames": str(f["frames"])}
+                     for f in sorted(finds, key=lambda f: -(f["deficit_m"] if not _nan(f["deficit_m"]) else -1e9))]}
+
+
+def _plan_view(r: _Report) -> dict:
+    flight_path = r.m0.extra.get("flight_path_world") if r.m0 is not None else None
+    return {"flight_path": flight_path is not None, "corridor": r.corridor is not None,
+            "png": plan_plot(r.rows, r.tracks, r.corridor, flight_path)}
+
+
+def _spans_view(r: _Report) -> dict:
+    """Per span: counts, minimum clearances, profile, coverage of every
+    conductor (measured or not inspected) and the re-fly list."""
+    from .register import refly_rows
+
     cover_by_span: dict[str, list[dict]] = defaultdict(list)
-    for c in cover:
+    for c in r.cover:
         cover_by_span[c["span_id"]].append(c)
-    span_ids = [e["span_id"] for e in summary["spans"]]
+    span_ids = [e["span_id"] for e in r.summary["spans"]]
     span_ids += [sid for sid in cover_by_span if sid not in span_ids]
-    sums = {e["span_id"]: e for e in summary["spans"]}
+    sums = {e["span_id"]: e for e in r.summary["spans"]}
+    spans = []
     for sid in span_ids:
-        add(f"<div class='span-section' id='span-{_e(sid)}'><h3>Span {_e(sid)}</h3>")
         e = sums.get(sid)
-        if e is not None:
-            add(_table(["measurements"] + list(STATUSES) + ["violation tracks"],
-                       [[str(e["measurements"])] + [str(e["counts"][s]) for s in STATUSES]
-                        + [_e(", ".join(e["tracks"]) or "-")]]))
-            if e["min_clearance"]:
-                add(_table(["class", "min clearance m", "threshold m", "at chainage m", "status"],
-                           [[_e(k), _m(v["clearance_m"]), _m(v["threshold_m"]), _m(v["chainage_m"], 1),
-                             f"<span class='{_e(v['status'])}'>{_e(v['status'])}</span>"]
-                            for k, v in e["min_clearance"].items()], cls="minclear-table"))
-        if by_span.get(sid) and sid != NO_SPAN:
-            add(f"<img class='plot' alt='clearance profile {_e(sid)}' src='data:image/png;base64,"
-                f"{profile_plot(sid, by_span[sid])}'>")
         cov = cover_by_span.get(sid, [])
-        if cov:
-            add(f"<p><b>Coverage</b> <span class='muted'>(bins of {bin_m:g} m; judged = a status other "
-                "than unverified in at least one frame)</span></p>")
-            crow = []
-            for c in cov:
-                frac = c["judged_fraction"]
-                crow.append([_e(c["conductor_id"] or no_meas),
-                             f"{c['extent_m'][0]:.1f} - {c['extent_m'][1]:.1f}", _m(c["judged_m"], 1),
-                             _m(c["unverified_m"], 1), _m(c["unobserved_m"], 1),
-                             f"<span class='barbg'><span class='bar' style='width:{frac * 120:.0f}px'></span>"
-                             f"</span> {frac:.0%}"])
-            add(_table(["conductor", "extent m", "judged m", "unverified m", "not observed m", "judged"],
-                       crow, cls="coverage-table"))
-            refly = [(c["conductor_id"], r) for c in cov for r in c["refly"]]
-            if refly:
-                add("<p><b>Re-fly list</b> (stretches not judged)</p>")
-                add(_table(["conductor", "from m", "to m", "length m", "unverified m", "not observed m"],
-                           [[_e(cid or no_meas), _m(r["from_m"], 1), _m(r["to_m"], 1),
-                             _m(r["length_m"], 1), _m(r["unverified_m"], 1), _m(r["unobserved_m"], 1)]
-                            for cid, r in refly], cls="refly-table"))
-            else:
-                add("<p>Re-fly list: none, every stretch was judged.</p>")
-        add("</div>")
-
-    return "\n".join(parts)
+        spans.append({
+            "span_id": sid,
+            "summary": None if e is None else [str(e["measurements"])] + [str(e["counts"][s]) for s in STATUSES]
+            + [", ".join(e["tracks"]) or "-"],
+            "min_clearance": [] if e is None else [
+                {"ground_class": k, "clearance_m": _m(v["clearance_m"]), "threshold_m": _m(v["threshold_m"]),
+                 "chainage_m": _m(v["chainage_m"], 1), "status": _e(v["status"])}
+                for k, v in e["min_clearance"].items()],
+            "profile_png": profile_plot(sid, r.by_span[sid]) if r.by_span.get(sid) and sid != NO_SPAN else None,
+            "coverage": [{"conductor_id": _e(c["conductor_id"] or r.no_meas), "phase": _e(c["phase"]),
+                          "extent_m": f"{c['extent_from_m']:.1f} - {c['extent_to_m']:.1f}",
+                          "judged_m": _m(c["judged_m"], 1), "unverified_m": _m(c["unverified_m"], 1),
+                          "unobserved_m": _m(c["unobserved_m"], 1),
+                          "bar_px": f"{c['judged_fraction'] * 120:.0f}", "judged_pct": f"{c['judged_fraction']:.0%}",
+                          "state": "measured" if c["measured"] else "not inspected"}
+                         for c in cov],
+            "refly": [{"conductor_id": _e(c["conductor_id"] or r.no_meas), "from_m": _m(x["from_m"], 1),
+                       "to_m": _m(x["to_m"], 1), "length_m": _m(x["length_m"], 1),
+                       "unverified_m": _m(x["unverified_m"], 1), "unobserved_m": _m(x["unobserved_m"], 1),
+                       "reason": x["reason"]}
+                      for c in cov for x in refly_rows([c])]})
+    return {"spans": spans, "statuses": list(STATUSES), "bin_m": f"{r.bin_m:g}", "no_meas": r.no_meas}
 
 
-def _reviews_section(r: _Report) -> str:
+def _reviews_view(store: FindingsStore) -> list[dict]:
     """Review states, current and superseded."""
-    parts: list[str] = []
-    add = parts.append
-    store = r.store
-    add("<h2 id='reviews'>Review states</h2>")
     hist = store.review_history()
-    if hist:
-        latest = {}
-        for r in hist:
-            latest[(r["target_kind"], r["target_id"])] = r["id"]
-        add(_table(["reviewed at", "kind", "target", "review", "note", "state"],
-                   [[_e(r["reviewed_at"]), _e(r["target_kind"]), f"<code>{_e(r['target_id'])}</code>",
-                     _e(r["review"]), _e(r["note"]),
-                     "current" if latest[(r["target_kind"], r["target_id"])] == r["id"] else "superseded"]
-                    for r in hist], cls="reviews-table"))
-    else:
-        add("<p>No reviews recorded.</p>")
-
-    return "\n".join(parts)
+    latest = {(h["target_kind"], h["target_id"]): h["id"] for h in hist}
+    return [{"reviewed_at": _e(h["reviewed_at"]), "target_kind": _e(h["target_kind"]),
+             "target_id": _e(h["target_id"]), "review": _e(h["review"]), "note": _e(h["note"]),
+             "state": "current" if latest[(h["target_kind"], h["target_id"])] == h["id"] else "superseded"}
+            for h in hist]
 
 
-def _history_section(r: _Report) -> str:
-    """Survey history (a line archive only)."""
-    parts: list[str] = []
-    add = parts.append
-    store = r.store
-    from ..fleet.history import report_section
-    history = report_section(store)
-    if history:
-        add(history)
-
-    return "\n".join(parts)
-
-
-def _manifest_rows(value, prefix: str = "") -> list[list[str]]:
+def _manifest_rows(value, prefix: str = "") -> list[dict]:
     """(key, value) rows of a manifest: nested mappings as dotted keys, short
     lists joined, long numeric lists (a flight path) summarised."""
-    rows = []
     if isinstance(value, dict):
-        for k in sorted(value):
-            rows += _manifest_rows(value[k], f"{prefix}.{k}" if prefix else str(k))
-        return rows
+        return [row for k in sorted(value)
+                for row in _manifest_rows(value[k], f"{prefix}.{k}" if prefix else str(k))]
     if isinstance(value, (list, tuple)):
         if len(value) > 12:
-            return [[_e(prefix), f"{len(value)} entries <span class='muted'>(first "
-                                 f"{_e(json.dumps(value[0]))}, last {_e(json.dumps(value[-1]))})</span>"]]
-        return [[_e(prefix), _e(", ".join(json.dumps(v) if isinstance(v, (list, dict)) else str(v)
-                                          for v in value) or "-")]]
-    return [[_e(prefix), "<code>" + _e(value) + "</code>" if isinstance(value, str) and len(value) >= 40
-             else _e("-" if value is None or value == "" else value)]]
+            return [{"key": prefix, "kind": "list", "n": str(len(value)), "first": json.dumps(value[0]),
+                     "last": json.dumps(value[-1])}]
+        return [{"key": prefix, "kind": "text", "value": ", ".join(
+            json.dumps(v) if isinstance(v, (list, dict)) else str(v) for v in value) or "-"}]
+    if isinstance(value, str) and len(value) >= 40:
+        return [{"key": prefix, "kind": "code", "value": value}]
+    return [{"key": prefix, "kind": "text", "value": _e("-" if value is None or value == "" else value)}]
 
 
-def _manifest_section(r: _Report) -> str:
+def _manifest_view(r: _Report) -> list[dict]:
     """The run manifests, one table per run (key, value)."""
-    parts = ["<h2 id='manifest'>Run manifest</h2>"]
-    for run, man in zip(r.runs, r.manifests):
-        parts.append(f"<h3>run {run['id']}: {_e(run['run_key'])}</h3>")
-        parts.append(_table(["key", "value"], _manifest_rows(man.to_dict()), cls="manifest-table"))
-    return "\n".join(parts)
+    return [{"id": str(run["id"]), "run_key": _e(run["run_key"]), "rows": _manifest_rows(man.to_dict())}
+            for run, man in zip(r.runs, r.manifests)]
+
+
+def _summary_view(r: _Report) -> dict:
+    """The executive summary (one printed page): the line, the flight dates,
+    spans inspected, counts by grade and status, the worst violations with
+    their nearest tower, judged coverage of the corridor's conductors, re-flies."""
+    from .register import refly_rows, register_rows
+
+    store, corridor = r.store, r.corridor
+    dates = sorted({_dt.datetime.fromtimestamp(f["frame_ts"] // 1_000_000_000, _dt.timezone.utc).date().isoformat()
+                    for f in r.frames_all})
+    measured = {m["span_id"] for m in r.rows if m["span_id"] is not None}
+    judged = {m["span_id"] for m in r.rows if m["span_id"] is not None and m["status"] != UNVERIFIED}
+    all_spans = [s.id for s in corridor.spans] if corridor is not None else sorted(measured)
+    modelled = set() if corridor is None else {(c.span_id, c.id) for c in corridor.conductors}
+    cov = [c for c in r.cover if corridor is None or (c["span_id"], c["conductor_id"]) in modelled]
+    total_m = sum(c["extent_to_m"] - c["extent_from_m"] for c in cov)
+    judged_m = sum(c["judged_m"] for c in cov)
+    register = {row["track_id"]: row for row in register_rows(store, corridor, r.jset)}
+    worst = []
+    for t in _ordered_tracks(r)[:WORST_N]:
+        g = register.get(t["id"], {})
+        worst.append({"id": _e(t["id"]), "span_id": _e(t["span_id"]), "nearest_tower": _e(g.get("nearest_tower")),
+                      "tower_distance_m": _m(g.get("tower_distance_m"), 1),
+                      "clearance_m": "unknown (top unseen)" if g.get("clearance_m") is None
+                      else _m(g["clearance_m"]), "required_m": _m(g.get("required_m")),
+                      "deficit_m": _m(g.get("deficit_m")), "grade": _e(t.get("grade") or "-")})
+    return {
+        "line": _e(r.m0.corridor_line_id if r.m0 else (corridor.line_id if corridor is not None else None)),
+        "dates": ", ".join(dates) or "-", "corridor": corridor is not None,
+        "line_km": f"{corridor.total_length_m / 1000:.2f}" if corridor is not None else "-",
+        "spans_total": str(len(all_spans)), "spans_measured": str(len(measured & set(all_spans))),
+        "spans_judged": str(len(judged & set(all_spans))),
+        "spans_not_inspected": ", ".join(s for s in all_spans if s not in judged) or "none",
+        "counts": _count_columns(store, r.jset), "grades": _grade_columns(store.analysis_summary(r.jset)),
+        "tracks": str(len(r.tracks)), "worst": worst, "worst_n": str(WORST_N),
+        "conductors": str(len(cov)), "conductors_not_inspected": str(sum(not c["measured"] for c in cov)),
+        "judged_m": f"{judged_m:.1f}", "total_m": f"{total_m:.1f}",
+        "judged_pct": f"{judged_m / total_m:.1%}" if total_m > 0 else "0.0%",
+        "refly": str(len(refly_rows(r.cover))), **_line_km(r.rows, r.bin_m)}
+
+
+def _line_km(rows: list[dict], bin_m: float) -> dict:
+    """Length of line flown (a chainage bin of a span with any measurement)
+    and judged (a bin with a status other than unverified on any conductor), km."""
+    flown, judged = set(), set()
+    for m in rows:
+        if m["span_id"] is None or _nan(m["chainage_m"]):
+            continue
+        key = (m["span_id"], int(math.floor(m["chainage_m"] / bin_m)))
+        flown.add(key)
+        if m["status"] != UNVERIFIED:
+            judged.add(key)
+    return {"line_flown_km": f"{len(flown) * bin_m / 1000:.3f}", "line_judged_km": f"{len(judged) * bin_m / 1000:.3f}",
+            "bin_m": f"{bin_m:g}"}
+
+
+def _sheets_view(r: _Report) -> list[dict]:
+    """One plan-and-profile sheet per span that was measured (corridor order first)."""
+    order = [] if r.corridor is None else [s.id for s in r.corridor.spans]
+    sids = [s for s in order if r.by_span.get(s)] + sorted(s for s in r.by_span if s not in order and s != NO_SPAN)
+    sums = {e["span_id"]: e for e in r.summary["spans"]}
+    out = []
+    for sid in sids:
+        span = None if r.corridor is None else next((s for s in r.corridor.spans if s.id == sid), None)
+        tracks = [t for t in r.tracks if t["span_id"] == sid]
+        clear = [m["clearance_m"] for m in r.by_span[sid] if not _nan(m["clearance_m"])]
+        out.append({"span_id": sid, "from_tower": _e(span.from_id if span else None),
+                    "to_tower": _e(span.to_id if span else None),
+                    "length_m": _m(span.length_m, 1) if span else "-",
+                    "measurements": str(sums[sid]["measurements"]), "tracks": ", ".join(t["id"] for t in tracks) or "-",
+                    "min_clearance_m": _m(min(clear)) if clear else "-",
+                    "png": span_sheet_plot(sid, r.by_span[sid], tracks, r.corridor)})
+    return out
 
 
 def write_report(store: FindingsStore, out_path, **kwargs) -> Path:
@@ -1011,5 +1170,5 @@ def jsonable(value):
 
 
 __all__ = ["span_summary", "coverage", "health_warnings", "severity", "describe", "jsonable", "build_report",
-           "write_report", "profile_plot", "plan_plot", "geometry_thumbnail", "find_chromium",
-           "run_chromium", "print_pdf", "load_corridor_of"]
+           "write_report", "profile_plot", "plan_plot", "plan_figure", "span_sheet_plot", "span_sheet_figure",
+           "geometry_thumbnail", "find_chromium", "run_chromium", "print_pdf", "load_corridor_of"]

@@ -18,6 +18,12 @@ What was measured is kept apart from how it was judged:
                     or why design clearances are null) and the grading used
     fall_in         trees beside the line tall enough to fall into it, per
                     (set, run, finding id): height, distance, span
+    wind_swing      objects inside the wind-swing distance of a swung edge
+                    conductor, per (set, run, finding id): clearances, status
+    wind_swing_observed  per run, span, side and 1 m of edge conductor: how
+                    far beyond the swung conductor its side band was seen
+    evidence        JPEG crops of the camera images showing a live track's
+                    obstacle (its first sighting, its current minimum)
 
 Tracks carry their ``condition`` (survey, design: found only at the design
 condition, forecast: a tree due to break its rule soon), their severity
@@ -32,7 +38,8 @@ Readers (``readonly=True``) open the file read-only and never write to it;
 an older schema is migrated in a private in-memory copy.
 
 Every frame is written in ONE transaction (frame row, its measurements and
-judgements, the tracks it touched), so a crash leaves whole frames only.
+judgements, the tracks it touched, their photos), so a crash leaves whole
+frames only.
 Writing a frame_ts again replaces that frame: replays after a crash are safe.
 
 Floats read back as NaN where missing (SQLite stores NULL; it has no NaN).
@@ -333,7 +340,122 @@ CREATE TABLE surface_points (
 );
 """
 
-MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3, _V4, _V5, _V6, _V7, _V8)
+# v9: wind-swing findings (issue 23). v10: image evidence of tracks (issue 24).
+# v9 (issue 23): wind-swing findings (analysis/windswing.py), one row per
+# tracked finding like fall_in, and per 1 m of edge conductor how far beyond
+# the swung conductor the side band was seen (reach_m) against the distance
+# plus margin it had to be seen to (need_m): no finding is never "safe".
+_V9 = """
+CREATE TABLE wind_swing (
+    judgement_set INTEGER NOT NULL REFERENCES judgement_sets(id) ON DELETE CASCADE,
+    run_id INTEGER NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+    finding_id TEXT NOT NULL,
+    span_id TEXT,
+    side INTEGER NOT NULL,
+    chainage_m REAL,
+    conductor_id TEXT,
+    ground_class TEXT NOT NULL,
+    x REAL, y REAL, z REAL,
+    lon REAL, lat REAL, h REAL,
+    horizontal_clearance_m REAL NOT NULL,
+    clearance_3d_m REAL NOT NULL,
+    required_m REAL NOT NULL,
+    margin_m REAL NOT NULL,
+    deficit_m REAL NOT NULL,
+    blowout_deg REAL NOT NULL,
+    design_wind_ms REAL NOT NULL,
+    status TEXT NOT NULL,
+    grade TEXT,
+    first_ts INTEGER NOT NULL,
+    last_ts INTEGER NOT NULL,
+    frames INTEGER NOT NULL,
+    PRIMARY KEY (judgement_set, run_id, finding_id)
+);
+CREATE TABLE wind_swing_observed (
+    run_id INTEGER NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+    span_id TEXT NOT NULL,
+    side INTEGER NOT NULL,
+    bin INTEGER NOT NULL,
+    frame_ts INTEGER NOT NULL,
+    reach_m REAL NOT NULL,
+    need_m REAL NOT NULL,
+    PRIMARY KEY (run_id, span_id, side, bin)
+);
+"""
+
+# v10 (issue 24): image evidence of the live judging's tracks: JPEG crops of
+# the camera images around each track's obstacle, a bounded few per track
+# (its first sighting, its current minimum), made onboard (cv2); the store
+# only keeps and serves the bytes.
+_V10 = """
+CREATE TABLE evidence (
+    id INTEGER PRIMARY KEY,
+    run_id INTEGER NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+    track_id TEXT NOT NULL,
+    frame_ts INTEGER NOT NULL,
+    camera TEXT NOT NULL,
+    subject TEXT NOT NULL,
+    width_px INTEGER NOT NULL,
+    height_px INTEGER NOT NULL,
+    crop_x0_px INTEGER NOT NULL,
+    crop_y0_px INTEGER NOT NULL,
+    scale REAL NOT NULL,
+    marker_x_px REAL, marker_y_px REAL,
+    conductor_x_px REAL, conductor_y_px REAL,
+    clearance_m REAL,
+    is_first INTEGER NOT NULL,
+    is_minimum INTEGER NOT NULL,
+    jpeg BLOB NOT NULL,
+    UNIQUE (run_id, track_id, frame_ts, camera)
+);
+CREATE INDEX evidence_by_track ON evidence(track_id);
+"""
+
+EVIDENCE_SUBJECTS = ("obstacle", "conductor")
+EVIDENCE_MAX_BYTES = 512 * 1024      # one photo; the onboard side aims at ~60 kB
+
+
+@dataclass(frozen=True)
+class EvidencePhoto:
+    """One JPEG crop of a camera image showing a track's obstacle, made
+    onboard (onboard/evidence.py, cv2); the store checks and keeps the bytes.
+
+    track_id: the tracker's id (the store keeps ``R<run_id>:<id>``).
+    camera: the rig camera's name. subject: what the crop is centred on,
+    "obstacle" (the surface point below the conductor) or "conductor".
+    width_px, height_px: the JPEG's size; crop_origin_px: the top-left
+    corner (x, y) in the full image of the window it was cut from; scale:
+    photo px per image px (<= 1: a wider window scaled down). marker_px /
+    conductor_px: (x, y) px in the photo of the surface point and of the
+    conductor point above it, None where outside it (image px = (photo px +
+    0.5) / scale - 0.5 + crop origin). clearance_m: the track's clearance in this frame
+    set (NaN: top unseen). first / minimum: kept as the track's first
+    sighting / as its minimum so far.
+    """
+
+    track_id: str
+    camera: str
+    subject: str
+    width_px: int
+    height_px: int
+    crop_origin_px: tuple[int, int]
+    marker_px: tuple[float, float] | None
+    conductor_px: tuple[float, float] | None
+    clearance_m: float
+    first: bool
+    minimum: bool
+    jpeg: bytes
+    scale: float = 1.0
+
+
+# v11 (issue 23 point 7): which growth rate a tree track's forecast used:
+# "measured" (its obstacle matched across two surveys of an archive, the
+# change per year of fleet.history) or "rule" (the table's class rate).
+_V11 = """
+ALTER TABLE tracks ADD COLUMN growth_source TEXT;
+"""
+
+MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3, _V4, _V5, _V6, _V7, _V8, _V9, _V10, _V11)
 SURFACE_VOXEL_M = 0.25
 SURFACE_POINTS_PER_FRAME = 20_000      # more are thinned evenly (bounded store growth per frame set)
 SCHEMA_VERSION = len(MIGRATIONS)
@@ -372,7 +494,9 @@ _MEASUREMENT_COLS = """
 _FLOAT_KEYS = {"x", "y", "z", "lon", "lat", "h", "chainage_m", "ground_alt_m", "clearance_m",
                "observed_depth_m", "threshold_m", "margin_m", "design_clearance_m",
                "min_clearance_m", "chainage_lo_m", "chainage_hi_m", "years_to_violation",
-               "growth_m_per_year", "tree_height_m", "horizontal_distance_m", "excess_m"}
+               "growth_m_per_year", "tree_height_m", "horizontal_distance_m", "excess_m",
+               "horizontal_clearance_m", "clearance_3d_m", "required_m", "deficit_m", "blowout_deg",
+               "design_wind_ms"}
 
 
 # Seconds a writer waits for another writer's transaction (BEGIN IMMEDIATE
@@ -651,7 +775,9 @@ class FindingsStore:
     def write_frame(self, run_id: int, judgement: FrameJudgement | None,
                     tracks: Sequence[Track] = (), *, degraded_reason: str | None = None,
                     frame_ts: int | None = None, state: bytes | None = None,
-                    fall_in: Sequence = (), surface: tuple | None = None) -> int:
+                    fall_in: Sequence = (), surface: tuple | None = None,
+                    wind_swing: Sequence = (), wind_observed: Sequence = (),
+                    evidence: Sequence[EvidencePhoto] = ()) -> int:
         """Write one frame in one transaction; returns the frame row id.
 
         judgement: the judged frame, or None for a degraded frame (then
@@ -663,10 +789,16 @@ class FindingsStore:
         frame set (opaque bytes, see ``last_state``), written in the same
         transaction; a rewritten frame without state drops its old state.
         fall_in: the fall-in findings this frame touched
-        (analysis.fallin.FallInFinding), upserted like tracks. surface:
+        (analysis.fallin.FallInFinding), upserted like tracks; wind_swing
+        likewise (analysis.windswing.WindSwingFinding), wind_observed the
+        frame's observed side bands ((span_id, side, bin, reach_m, need_m),
+        the farthest reach of a bin kept). surface:
         ``(points_world (M, 3), ground_class (M,) names)``, the surface
         cells the judge used, kept one per SURFACE_VOXEL_M voxel (the first
-        seen) for the point-cloud export.
+        seen) for the point-cloud export. evidence: EvidencePhoto of tracks
+        of this frame set; a photo kept as a minimum replaces the track's
+        earlier minimum (its first sighting stays). A rewritten frame drops
+        the photos it had.
         """
         if state is not None and not isinstance(state, (bytes, bytearray, memoryview)):
             raise StoreError(f"write_frame: state must be bytes, got {type(state).__name__}")
@@ -681,6 +813,10 @@ class FindingsStore:
             if frame_ts is not None and int(frame_ts) != ts:
                 raise StoreError(f"write_frame: frame_ts {frame_ts} != judgement.frame_ts {ts}")
             cols = _judgement_columns(judgement)
+        photos = [_evidence_row(p) for p in evidence]
+        stray = sorted({p[0] for p in photos} - {str(t.id) for t in tracks})
+        if stray:
+            raise StoreError(f"evidence of track {stray[0]}: not a track this frame set touched")
         with self._write() as db:
             run = self._run(db, run_id)
             jset = int(run["live_judgement_set"])
@@ -701,8 +837,15 @@ class FindingsStore:
                 self._upsert_tracks(db, jset, run_id, tracks, frame)
             if fall_in:
                 self._upsert_fall_in(db, jset, run_id, fall_in, frame)
+            if wind_swing:
+                self._upsert_wind_swing(db, jset, run_id, wind_swing, frame)
+            if wind_observed:
+                self._upsert_wind_observed(db, run_id, ts, wind_observed)
             if surface is not None:
                 self._insert_surface(db, run_id, ts, *surface)
+            db.execute("DELETE FROM evidence WHERE run_id = ? AND frame_ts = ?", (run_id, ts))
+            if photos:
+                self._insert_evidence(db, run_id, ts, photos)
             db.execute("DELETE FROM run_state WHERE run_id = ? AND frame_ts = ?", (run_id, ts))
             if state is not None:
                 db.execute("INSERT INTO run_state (run_id, frame_ts, state) VALUES (?, ?, ?)",
@@ -725,6 +868,64 @@ class FindingsStore:
             "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
             [(int(run_id), int(v[0]), int(v[1]), int(v[2]), int(ts), float(p[0]), float(p[1]), float(p[2]),
               _str(c)) for v, p, c in zip(vox, pts, cls)])
+
+    def _insert_evidence(self, db, run_id: int, ts: int, photos: list[tuple]) -> None:
+        rows = [(int(run_id), track_key(run_id, p[0]), ts, *p[1:]) for p in photos]
+        for key in sorted({r[1] for r, p in zip(rows, photos) if p[-2]}):
+            # a new minimum: the old one goes, unless it is also the first sighting
+            db.execute("DELETE FROM evidence WHERE run_id = ? AND track_id = ? AND is_minimum = 1 "
+                       "AND is_first = 0", (int(run_id), key))
+            db.execute("UPDATE evidence SET is_minimum = 0 WHERE run_id = ? AND track_id = ?", (int(run_id), key))
+        db.executemany(
+            "INSERT OR REPLACE INTO evidence (run_id, track_id, frame_ts, camera, subject, width_px, height_px, "
+            "crop_x0_px, crop_y0_px, scale, marker_x_px, marker_y_px, conductor_x_px, conductor_y_px, "
+            "clearance_m, is_first, is_minimum, jpeg) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            rows)
+
+    def evidence(self, track_id=None, run_id: int | None = None, *, jpeg: bool = False) -> list[dict]:
+        """The kept photos of the live tracks (of one track, named as
+        ``track_key_of`` takes it, and / or one run), by run, track, frame
+        and camera. Each dict: id, run_id, track_id (store id), tracker_id,
+        frame_ts, camera, subject, width_px, height_px, crop_x0_px,
+        crop_y0_px, scale (see EvidencePhoto), marker_x_px, marker_y_px, conductor_x_px,
+        conductor_y_px (NaN where outside the crop), clearance_m, first,
+        minimum (bool), kept ("first", "minimum" or "first,minimum"),
+        jpeg_bytes (size); with ``jpeg`` also the bytes. StoreError for a
+        track the store does not hold."""
+        where, args = [], []
+        if track_id is not None:
+            key = self.track_key_of(track_id)
+            if not self.has_track(key):
+                raise StoreError(f"{self.path}: no violation track '{track_id}'")
+            where.append("track_id = ?")
+            args.append(key)
+        if run_id is not None:
+            where.append("run_id = ?")
+            args.append(int(run_id))
+        cols = ("id, run_id, track_id, frame_ts, camera, subject, width_px, height_px, crop_x0_px, crop_y0_px, "
+                "scale, marker_x_px, marker_y_px, conductor_x_px, conductor_y_px, clearance_m, is_first, is_minimum, "
+                "length(jpeg) AS jpeg_bytes" + (", jpeg" if jpeg else ""))
+        sql = f"SELECT {cols} FROM evidence" + (" WHERE " + " AND ".join(where) if where else "")
+        out = []
+        for r in self._db.execute(sql + " ORDER BY run_id, track_id, frame_ts, camera", args).fetchall():
+            d = dict(r)
+            for k in ("marker_x_px", "marker_y_px", "conductor_x_px", "conductor_y_px", "clearance_m"):
+                d[k] = math.nan if d[k] is None else float(d[k])
+            d["first"], d["minimum"] = bool(d.pop("is_first")), bool(d.pop("is_minimum"))
+            d["kept"] = ",".join(k for k in ("first", "minimum") if d[k])
+            d["tracker_id"] = tracker_id(d["run_id"], d["track_id"])
+            if jpeg:
+                d["jpeg"] = bytes(d["jpeg"])
+            out.append(d)
+        return out
+
+    def evidence_jpeg(self, evidence_id) -> bytes:
+        """The JPEG bytes of one kept photo (``evidence()``'s id)."""
+        row = (self._db.execute("SELECT jpeg FROM evidence WHERE id = ?", (int(evidence_id),)).fetchone()
+               if _is_int64(evidence_id) else None)
+        if row is None:
+            raise StoreError(f"{self.path}: no evidence photo {evidence_id}")
+        return bytes(row[0])
 
     def surface_points(self, run_id: int | None = None) -> dict[str, np.ndarray]:
         """The kept surface: run_id (K,), frame_ts (K,), points_world (K, 3), ground_class (K,) object."""
@@ -780,13 +981,13 @@ class FindingsStore:
                          json.dumps([int(x) for x in t.frame_ts_seen]),
                          _evidence_json(getattr(t, "evidence", None), t.id), condition,
                          _str(getattr(t, "grade", None)), _real(getattr(t, "years_to_violation", math.nan)),
-                         _real(getattr(t, "growth_m_per_year", math.nan))))
+                         _real(getattr(t, "growth_m_per_year", math.nan)), _str(getattr(t, "growth_source", None))))
         db.executemany(
             "INSERT INTO tracks (judgement_set, run_id, track_id, span_id, ground_class, threshold_m, "
             "min_clearance_m, chainage_m, x, y, z, lon, lat, h, chainage_lo_m, chainage_hi_m, "
             "first_ts, last_ts, frames, status, frame_ts_seen, evidence_json, condition, grade, "
-            "years_to_violation, growth_m_per_year) "
-            "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) "
+            "years_to_violation, growth_m_per_year, growth_source) "
+            "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) "
             "ON CONFLICT (judgement_set, run_id, track_id) DO UPDATE SET "
             "span_id = excluded.span_id, ground_class = excluded.ground_class, "
             "threshold_m = excluded.threshold_m, min_clearance_m = excluded.min_clearance_m, "
@@ -797,7 +998,7 @@ class FindingsStore:
             "status = excluded.status, frame_ts_seen = excluded.frame_ts_seen, "
             "evidence_json = excluded.evidence_json, condition = excluded.condition, "
             "grade = excluded.grade, years_to_violation = excluded.years_to_violation, "
-            "growth_m_per_year = excluded.growth_m_per_year", rows)
+            "growth_m_per_year = excluded.growth_m_per_year, growth_source = excluded.growth_source", rows)
 
     def _upsert_fall_in(self, db, jset: int, run_id: int, findings, frame: LocalFrame):
         rows = []
@@ -854,6 +1055,12 @@ class FindingsStore:
         run_id, span_id, chainage_m, conductor_id, point_world (3,), lon, lat,
         h (tree top), tree_height_m, horizontal_distance_m, margin_m, excess_m,
         first_ts, last_ts, frames, judgement_set, rules_id."""
+        return self._findings("fall_in", judgement_set, run_id)
+
+    def _findings(self, table: str, judgement_set: int | None, run_id: int | None) -> list[dict]:
+        """Rows of a finding table (fall_in, wind_swing) of one set (default:
+        the latest; with only ``run_id``, that run's live set), as dicts with
+        id, tracker_id and point_world (3,)."""
         if judgement_set is None and run_id is not None:      # a run's own live findings
             row = self._db.execute("SELECT live_judgement_set FROM runs WHERE id = ?", (int(run_id),)).fetchone()
             jset = None if row is None else int(row[0])
@@ -866,7 +1073,7 @@ class FindingsStore:
             where.append("f.run_id = ?")
             args.append(int(run_id))
         rows = self._db.execute(
-            "SELECT f.*, s.rules_id AS rules_id FROM fall_in f JOIN judgement_sets s ON s.id = f.judgement_set "
+            f"SELECT f.*, s.rules_id AS rules_id FROM {table} f JOIN judgement_sets s ON s.id = f.judgement_set "
             f"WHERE {' AND '.join(where)} ORDER BY f.run_id, f.span_id, f.chainage_m, f.finding_id",
             args).fetchall()
         out = []
@@ -880,9 +1087,64 @@ class FindingsStore:
 
     def write_fall_in(self, judgement_set: int, run_id: int, findings) -> None:
         """Upsert fall-in findings into a judgement set (for a re-judge)."""
+        self._write_findings(self._upsert_fall_in, judgement_set, run_id, findings)
+
+    def _upsert_wind_swing(self, db, jset: int, run_id: int, findings, frame: LocalFrame):
+        rows = []
+        for f in findings:
+            p = check_shape(f.point_world, [3], f"wind-swing {f.id} point_world")
+            g = frame.to_wgs84(p[None, :])[0]
+            rows.append((jset, run_id, track_key(run_id, f.id), _str(f.span_id), int(f.side), _real(f.chainage_m),
+                         _str(f.conductor_id), str(f.ground_class), *_reals(p), *_reals(g),
+                         float(f.horizontal_clearance_m), float(f.clearance_3d_m), float(f.required_m),
+                         float(f.margin_m), float(f.deficit_m), float(f.blowout_deg), float(f.design_wind_ms),
+                         str(f.status), _str(f.grade), int(f.first_ts), int(f.last_ts), int(f.frames)))
+        db.executemany(
+            "INSERT OR REPLACE INTO wind_swing (judgement_set, run_id, finding_id, span_id, side, chainage_m, "
+            "conductor_id, ground_class, x, y, z, lon, lat, h, horizontal_clearance_m, clearance_3d_m, "
+            "required_m, margin_m, deficit_m, blowout_deg, design_wind_ms, status, grade, first_ts, last_ts, "
+            "frames) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", rows)
+
+    def _upsert_wind_observed(self, db, run_id: int, ts: int, bins) -> None:
+        db.executemany(
+            "INSERT INTO wind_swing_observed (run_id, span_id, side, bin, frame_ts, reach_m, need_m) "
+            "VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT (run_id, span_id, side, bin) DO UPDATE SET "
+            "frame_ts = excluded.frame_ts, reach_m = excluded.reach_m, need_m = excluded.need_m "
+            "WHERE excluded.reach_m > wind_swing_observed.reach_m",
+            [(int(run_id), str(sp), int(side), int(b), int(ts), float(reach), float(need))
+             for sp, side, b, reach, need in bins])
+
+    def wind_swing(self, judgement_set: int | None = None, run_id: int | None = None) -> list[dict]:
+        """Wind-swing findings of one set (default: the latest; with only
+        ``run_id``, that run's live set): id, tracker_id, run_id, span_id,
+        side, chainage_m, conductor_id, ground_class, point_world (3,) and
+        lon, lat, h (the swung conductor point), horizontal_clearance_m,
+        clearance_3d_m, required_m, margin_m, deficit_m, blowout_deg,
+        design_wind_ms, status, grade, first_ts, last_ts, frames,
+        judgement_set, rules_id."""
+        return self._findings("wind_swing", judgement_set, run_id)
+
+    def write_wind_swing(self, judgement_set: int, run_id: int, findings) -> None:
+        """Upsert wind-swing findings into a judgement set (for a re-judge)."""
+        self._write_findings(self._upsert_wind_swing, judgement_set, run_id, findings)
+
+    def _write_findings(self, upsert, judgement_set: int, run_id: int, findings) -> None:
         self.judgement_set_rules(judgement_set)
         with self._write() as db:
-            self._upsert_fall_in(db, judgement_set, run_id, findings, self._local_frame(self._run(db, run_id)))
+            upsert(db, judgement_set, run_id, findings, self._local_frame(self._run(db, run_id)))
+
+    def wind_swing_observed(self, run_id: int | None = None) -> dict:
+        """Edge conductor whose side band was seen: metres (1 m bins) seen out
+        to the swung conductor plus the table's distance and margin
+        (``observed_m``), metres with any band at all (``swung_m``), per run
+        and in all."""
+        where, args = ("WHERE run_id = ?", (int(run_id),)) if run_id is not None else ("", ())
+        rows = self._db.execute(
+            "SELECT run_id, count(*) AS n, sum(reach_m >= need_m) AS seen FROM wind_swing_observed "
+            f"{where} GROUP BY run_id ORDER BY run_id", args).fetchall()
+        per_run = {int(r["run_id"]): {"observed_m": float(r["seen"] or 0), "swung_m": float(r["n"])} for r in rows}
+        return {"observed_m": sum(v["observed_m"] for v in per_run.values()),
+                "swung_m": sum(v["swung_m"] for v in per_run.values()), "per_run": per_run}
 
     def frames(self, run_id: int) -> list[dict]:
         """Frames of a run by frame_ts: frame_ts, n_points, degraded_reason, written_at."""
@@ -997,7 +1259,7 @@ class FindingsStore:
         status, frame_ts_seen, evidence: dict or None, see records.Track)
         plus run_id, lon, lat, h, judgement_set,
         rules_id, review, review_note, condition, grade, years_to_violation,
-        growth_m_per_year. Missing floats are NaN.
+        growth_m_per_year, growth_source ("measured" | "rule"). Missing floats are NaN.
 
         condition: the violation tracks (survey and design) by default;
         ``"forecast"`` gives the growth forecast's trees due soon (not
@@ -1180,12 +1442,15 @@ class FindingsStore:
 
     def analysis_summary(self, judgement_set: int | None = None) -> dict:
         """Issue 23's counts of a set (default latest): tracks per grade and
-        per condition, fall-in findings, measurements with a design
-        clearance, and per run the design model (or why it is null)."""
+        per condition, fall-in findings, wind-swing findings (per status)
+        and the metres of edge conductor whose swing band was seen out to
+        the distance plus margin (of how many swung), measurements with a
+        design clearance, and per run the design model (or why it is null)."""
         jset = self._resolve_set(judgement_set)
         grades: dict = {}
         conditions = dict.fromkeys(("survey", "design", "forecast"), 0)
         fall_in = with_design = 0
+        wind: dict = {}
         if jset is not None:
             for r in self._db.execute("SELECT grade, count(*) AS n FROM tracks WHERE judgement_set = ? "
                                       "AND grade IS NOT NULL GROUP BY grade", (jset,)):
@@ -1195,9 +1460,15 @@ class FindingsStore:
                 conditions[r["condition"] or SURVEY] = r["n"]
             fall_in = self._db.execute("SELECT count(*) FROM fall_in WHERE judgement_set = ?",
                                        (jset,)).fetchone()[0]
+            for r in self._db.execute("SELECT status, count(*) AS n FROM wind_swing WHERE judgement_set = ? "
+                                      "GROUP BY status", (jset,)):
+                wind[r["status"]] = r["n"]
             with_design = self._db.execute("SELECT count(*) FROM judgements WHERE judgement_set = ? AND "
                                            "design_clearance_m IS NOT NULL", (jset,)).fetchone()[0]
+        seen = self.wind_swing_observed()
         return {"grades": grades, "tracks_by_condition": conditions, "fall_in": fall_in,
+                "wind_swing": sum(wind.values()), "wind_swing_by_status": wind,
+                "wind_swing_observed_m": seen["observed_m"], "wind_swing_swung_m": seen["swung_m"],
                 "design_measurements": with_design, "design": self.run_analysis()}
 
 
@@ -1374,6 +1645,35 @@ def _judgement_columns(j: FrameJudgement) -> dict:
     return cols
 
 
+def _evidence_row(p: EvidencePhoto) -> tuple:
+    """An EvidencePhoto as the evidence table's columns after run, track
+    and frame (track_id first), checked; StoreError naming the track."""
+    where = f"evidence of track {getattr(p, 'track_id', '?')}"
+    if not isinstance(p, EvidencePhoto):
+        raise StoreError(f"write_frame: evidence must be EvidencePhoto, got {type(p).__name__}")
+    data = bytes(p.jpeg) if isinstance(p.jpeg, (bytes, bytearray, memoryview)) else b""
+    if not (data.startswith(b"\xff\xd8") and data.rstrip(b"\x00").endswith(b"\xff\xd9")):
+        raise StoreError(f"{where}: not JPEG bytes")
+    if len(data) > EVIDENCE_MAX_BYTES:
+        raise StoreError(f"{where}: {len(data)} bytes, more than {EVIDENCE_MAX_BYTES}")
+    if p.subject not in EVIDENCE_SUBJECTS:
+        raise StoreError(f"{where}: subject '{p.subject}' is not one of {EVIDENCE_SUBJECTS}")
+    if not (str(p.camera) and int(p.width_px) > 0 and int(p.height_px) > 0):
+        raise StoreError(f"{where}: needs a camera name and a positive size")
+    if not (p.first or p.minimum):
+        raise StoreError(f"{where}: kept neither as first sighting nor as minimum")
+    if not 0.0 < float(p.scale) <= 1.0:
+        raise StoreError(f"{where}: scale {p.scale} is not in (0, 1]")
+
+    def xy(v):
+        return (None, None) if v is None else (_real(v[0]), _real(v[1]))
+
+    return (str(p.track_id), str(p.camera), p.subject, int(p.width_px), int(p.height_px),
+            int(p.crop_origin_px[0]), int(p.crop_origin_px[1]), float(p.scale), *xy(p.marker_px),
+            *xy(p.conductor_px),
+            _real(p.clearance_m), int(bool(p.first)), int(bool(p.minimum)), data)
+
+
 def _check_statuses(statuses) -> None:
     bad = sorted({str(s) for s in statuses} - set(STATUSES))
     if bad:
@@ -1441,6 +1741,6 @@ def _filter(where: list, args: list, column: str, value) -> None:
     args.extend(values)
 
 
-__all__ = ["FindingsStore", "RunManifest", "MIGRATIONS", "SCHEMA_VERSION", "migrate", "track_key",
+__all__ = ["FindingsStore", "RunManifest", "EvidencePhoto", "MIGRATIONS", "SCHEMA_VERSION", "migrate", "track_key",
            "tracker_id", "BUSY_TIMEOUT_S",
            "REVIEWS", "REVIEW_KINDS", "LIVE_JUDGEMENT_SET"]

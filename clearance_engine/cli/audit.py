@@ -24,8 +24,12 @@ from ..audit.export import (
     export_geojson,
     export_gpkg,
     export_kml,
+    export_split,
+    grade_order,
     list_findings,
     write_atomic,
+    write_csv_file,
+    write_geojson_file,
 )
 from ..audit.store import FindingsStore
 from ..errors import ClearanceError, StoreError
@@ -61,6 +65,32 @@ def _open_reader(db) -> FindingsStore:
     return FindingsStore(db, readonly=True)
 
 
+def _open_writer(db):
+    """The store file a writing command (review, rejudge) opens: the store
+    itself, or for a PostGIS line archive a locked local copy whose added
+    rows go into the archive in one transaction when the command succeeds."""
+    import contextlib
+
+    if str(db).startswith(("postgresql://", "postgres://")):
+        from ..fleet.postgis import edit
+
+        @contextlib.contextmanager
+        def copy():
+            with edit(str(db)) as edited:
+                yield edited.path
+        return copy()
+    return contextlib.nullcontext(db)
+
+
+def _same_rejudges(store, result, base) -> list[int]:
+    """Earlier re-judge sets of the same base under the same rules (a re-run
+    adds a set, as on any store: said, not silent)."""
+    marker = f"re-judge of set {base} "
+    return [s["id"] for s in store.judgement_sets()
+            if s["id"] != result.judgement_set and s["source"] == "rejudge" and s["rules_id"] == result.rules_id
+            and (s["note"] or "").startswith(marker)]
+
+
 def _health(store) -> list[str]:
     """The store's reasons that "nothing found" may not mean "nothing there"."""
     from ..audit.report import health_warnings
@@ -83,17 +113,6 @@ def _exit_if(ctx, fail_on, measurements: int, tracks: int, health: list[str] = (
         click.echo(f"fail: --fail-on {fail_on}: {health[0]}", err=True)
         ctx.exit(EXIT_FINDINGS)
 
-
-def grade_order(store) -> list[str]:
-    """The grades of the store's grading, most severe first (the stated
-    default when no run recorded one)."""
-    from ..analysis.grading import DEFAULT_GRADING
-
-    for r in store.run_analysis():
-        order = (r["design"] or {}).get("grading_order")
-        if order:
-            return list(order)
-    return DEFAULT_GRADING.order
 
 
 def _count_failing(store, fail_on, judgement_set, span=None, ground_class=None) -> tuple[int, int]:
@@ -129,18 +148,27 @@ def _count_failing(store, fail_on, judgement_set, span=None, ground_class=None) 
                    "Earth (clamped to ground); gpkg: GeoPackage for QGIS; xlsx: the violation "
                    "register, spans, coverage and re-fly sheets; las: LAS 1.4 point cloud of the "
                    "judged conductor points and the surface below (gpkg, xlsx, las need --out).")
-@click.option("--out", "out_path", type=click.Path(dir_okay=False, writable=True),
-              help="Write to FILE instead of standard output.")
-@click.option("--kind", type=click.Choice(["measurement", "violation", "fall_in", "forecast", "all"]),
-              help="Only measurements, violation tracks, fall-in findings or growth-forecast trees, "
-                   "or all four (default: measurements and violations; geojson, csv, kml, gpkg).")
+@click.option("--out", "out_path", type=click.Path(writable=True),
+              help="Write to FILE instead of standard output (a FOLDER with --split). geojson and csv "
+                   "files get a typed sidecar beside them: FILE.ogr_schema.json (GDAL >= 3.11: "
+                   "-oo OGR_SCHEMA=...) or FILE.csvt.")
+@click.option("--split", is_flag=True,
+              help="geojson, csv: one file per kind in the folder --out (measurements, violations, "
+                   "fall_in, forecast, wind_swing; towers, spans, conductors, violation_extents from the "
+                   "corridor model), so no layer mixes kinds (default --kind: all).")
+@click.option("--kind", type=click.Choice(["measurement", "violation", "fall_in", "forecast", "wind_swing",
+                                           "all"]),
+              help="Only measurements, violation tracks, fall-in findings, growth-forecast trees or "
+                   "wind-swing findings, or all five (default: measurements and violations; geojson, csv, "
+                   "kml, gpkg).")
 @click.option("--status", "statuses", type=click.Choice(STATUSES), multiple=True,
               help="Only measurements of this status (repeatable; tracks are always exported).")
 @click.option("--corridor", "corridor_path", type=click.Path(dir_okay=False),
-              help="xlsx: corridor model for towers and spans (default: the one kept with the findings; "
-                   "this overrides it and says so).")
+              help="corridor model for towers, spans, conductors and violation extents (gpkg, kml, "
+                   "--split; xlsx: nearest towers and coverage). Default: the one kept with the "
+                   "findings; this overrides it and says so.")
 @_judgement
-def export_cmd(db, fmt, out_path, kind, statuses, corridor_path, judgement_set):
+def export_cmd(db, fmt, out_path, split, kind, statuses, corridor_path, judgement_set):
     """Export the findings of DB (contract: findings-export.md).
 
     Coordinates are longitude, latitude (WGS 84) and ellipsoidal height; KML
@@ -150,16 +178,24 @@ def export_cmd(db, fmt, out_path, kind, statuses, corridor_path, judgement_set):
     status = list(statuses) or None
     if fmt in ("gpkg", "xlsx", "las") and not out_path:
         raise click.UsageError(f"--format {fmt} needs --out FILE (a binary file)")
+    if split and (fmt not in ("geojson", "csv") or not out_path):
+        raise click.UsageError("--split writes --format geojson or csv into the folder --out DIR")
     corridor = None
     if corridor_path:
         from ..geo.corridor import load_corridor
         corridor = load_corridor(corridor_path)
         click.echo(f"note: --corridor {corridor_path} overrides the corridor model kept with the findings", err=True)
     with _open_reader(db) as store:
-        if out_path:
+        if out_path and not split:
             check_output_path(out_path, db)
-        if fmt == "gpkg":
-            counts = export_gpkg(store, out_path, kind=kind, judgement_set=judgement_set, status=status)
+        if fmt in ("gpkg", "kml") or split:
+            corridor = corridor if corridor_path else _line_corridor(store)
+        if split:
+            counts = export_split(store, out_path, fmt, kind=kind, judgement_set=judgement_set,
+                                  status=status, corridor=corridor)
+        elif fmt == "gpkg":
+            counts = export_gpkg(store, out_path, kind=kind, judgement_set=judgement_set, status=status,
+                                 corridor=corridor)
         elif fmt == "xlsx":
             from ..audit.export_xlsx import write_xlsx
             from ..audit.report import load_corridor_of
@@ -175,20 +211,41 @@ def export_cmd(db, fmt, out_path, kind, statuses, corridor_path, judgement_set):
             click.echo(", ".join(f"{layer}: {n}" for layer, n in counts.items()) + f" -> {out_path}",
                        err=True)
             return
-        if fmt in ("geojson", "kml"):
-            # Built fully before the file is opened: an error leaves no half file.
-            text = (dumps_geojson(export_geojson(store, kind=kind, judgement_set=judgement_set,
-                                                 status=status)) if fmt == "geojson"
-                    else export_kml(store, kind=kind, judgement_set=judgement_set, status=status))
+        # Built fully before the file is opened: an error leaves no half file.
+        if fmt == "geojson":
+            collection = export_geojson(store, kind=kind, judgement_set=judgement_set, status=status)
+            if out_path:
+                write_geojson_file(out_path, collection, store_path=db)
+            else:
+                click.echo(dumps_geojson(collection), nl=False)
+        elif fmt == "kml":
+            text = export_kml(store, kind=kind, judgement_set=judgement_set, status=status, corridor=corridor)
             if out_path:
                 write_atomic(out_path, text)
             else:
                 click.echo(text, nl=False)
         elif out_path:
-            write_atomic(out_path, dumps_csv(store, kind=kind, judgement_set=judgement_set,
-                                             status=status))
+            write_csv_file(out_path, dumps_csv(store, kind=kind, judgement_set=judgement_set,
+                                               status=status), kind, store_path=db)
         else:
             export_csv(store, sys.stdout, kind=kind, judgement_set=judgement_set, status=status)
+
+
+def _line_corridor(store):
+    """The corridor model kept with the findings for the line layers, or None
+    (saying so: those layers are then left out)."""
+    from ..audit.corridors import corridor_of_store
+
+    try:
+        corridor, source = corridor_of_store(store)
+    except ClearanceError as exc:
+        corridor, source = None, str(exc)
+    if corridor is None:
+        click.echo(f"note: no corridor model with the findings ({source}): no towers, spans, conductors "
+                   "or violation_extents layers (give --corridor FILE)", err=True)
+    else:
+        click.echo(f"note: towers, spans, conductors and violation_extents from the {source}", err=True)
+    return corridor
 
 
 # --------------------------------------------------------------------------
@@ -363,6 +420,16 @@ def summary_cmd(ctx, db, judgement_set, as_json, fail_on):
         click.echo(f"run {ra['run_id']} design: " + (
             f"survey conductor {d['survey_temp_c']:.1f} degC ({d.get('how')})" if d.get("available")
             else f"design_clearance_m null: {d.get('reason')}"))
+        ws = d.get("wind_swing")
+        if ws is not None:
+            click.echo(f"run {ra['run_id']} wind swing: " + (
+                f"design wind {ws['design_wind_ms']:g} m/s ({ws['wind_source']})" if ws.get("available")
+                and not ws.get("reason") else f"not judged: {ws.get('reason')}"))
+    ws_status = "  ".join(f"{k} {v}" for k, v in sorted(a.get("wind_swing_by_status", {}).items()))
+    click.echo(f"wind-swing findings: {a.get('wind_swing', 0)}" + (f" ({ws_status})" if ws_status else "")
+               + f"; side band seen along {a.get('wind_swing_observed_m', 0):.0f} m of the "
+                 f"{a.get('wind_swing_swung_m', 0):.0f} m of edge conductor swung (elsewhere no finding is "
+                 "not 'safe')")
     for r in s["runs"]:
         click.echo(f"run {r['id']} ({r['run_key']}): frame sets {r['frames']}  judged "
                    f"{r['judged_frames']}  degraded {r['degraded_frames']}  measurements "
@@ -385,13 +452,14 @@ def summary_cmd(ctx, db, judgement_set, as_json, fail_on):
 def review_cmd(db, target_id, accept, reject, note, kind):
     """Record a review of a violation track (ID: its store id R<run>:..., or
     the tracker's id when one run only has it) or a measurement (ID:
-    measurement id). Every review is kept with its time; the latest wins."""
+    measurement id). Every review is kept with its time; the latest wins.
+    DB may be a postgresql:// line archive (written in one transaction)."""
     if accept and reject:
         raise ClearanceError("--accept and --reject exclude each other: say one (nothing recorded)")
     if not (accept or reject):
         raise ClearanceError("say --accept or --reject")
     decision = "accepted" if accept else "rejected"
-    with FindingsStore(db, create=False) as store:
+    with _open_writer(db) as path, FindingsStore(path, create=False) as store:
         k = store.target_kind(target_id, kind)
         key = store.track_key_of(target_id) if k == "violation" else target_id
         store.set_review(k, key, decision, note)
@@ -420,13 +488,15 @@ def review_cmd(db, target_id, accept, reject, note, kind):
 def rejudge_cmd(ctx, db, rules, profile, voltage_kv, corridor_path, area, base_set, confirm_frames,
                 as_json, fail_on):
     """Apply another rule table to the stored measurements: writes a new
-    judgement set (tracks rebuilt) and prints what changed."""
+    judgement set (tracks rebuilt; trees forecast at their measured growth
+    where the store holds two surveys of them) and prints what changed. DB
+    may be a postgresql:// line archive (written in one transaction)."""
     from ..audit.rejudge import format_result, rejudge
     from ..audit.report import jsonable
     from ..judging.tracker import SpanTracker
     from ..rules import load_ruleset
 
-    with FindingsStore(db, create=False) as store:
+    with _open_writer(db) as path, FindingsStore(path, create=False) as store:
         runs = store.runs()
         if not runs:
             raise StoreError(f"{db}: no run recorded, nothing to re-judge")
@@ -435,8 +505,12 @@ def rejudge_cmd(ctx, db, rules, profile, voltage_kv, corridor_path, area, base_s
         ruleset = load_ruleset(rules, voltage_kv, profile)
         if corridor_path:
             click.echo(f"note: --corridor {corridor_path} overrides the corridor model kept with the findings", err=True)
+        base = store.latest_judgement_set() if base_set is None else base_set
         result = rejudge(store, ruleset, base_set=base_set, corridor_path=corridor_path, area=area,
                          tracker_factory=lambda: SpanTracker(confirm_frames=confirm_frames))
+        for same in _same_rejudges(store, result, base):
+            click.echo(f"note: judgement set {same} already re-judged set {base} with rules {result.rules_id}; "
+                       f"this adds set {result.judgement_set}", err=True)
         failing = _count_failing(store, fail_on, result.judgement_set)
         health = _health(store)
     _warn(health)
@@ -465,19 +539,23 @@ def rejudge_cmd(ctx, db, rules, profile, voltage_kv, corridor_path, area, base_s
               help="Coverage bin along the span, m.")
 @click.option("--paper", type=click.Choice(["a4", "letter"]), default="a4", show_default=True,
               help="Printed page size (the PDF's, and the HTML's when printed).")
-def report_cmd(db, out_path, pdf, judgement_set, corridor_path, bin_m, paper):
-    """Write the inspection report of DB: flight and rules, violations by severity
-    with evidence, plan view, clearance profiles, coverage and re-fly list,
-    reviews, run manifest."""
+@click.option("--inspector", help="Inspector's name for the sign-off block (default: a blank line).")
+@click.option("--reviewer", help="Reviewer's name for the sign-off block (default: a blank line).")
+def report_cmd(db, out_path, pdf, judgement_set, corridor_path, bin_m, paper, inspector, reviewer):
+    """Write the inspection report of DB: executive summary, flight and rules,
+    violations by severity with evidence, plan view, clearance profiles,
+    coverage of every conductor and re-fly list, a plan-and-profile sheet per
+    span, reviews, run manifest and a sign-off block."""
     from ..audit.report import find_chromium, print_pdf, write_report
 
     if pdf and find_chromium() is None:
         raise ClearanceError("--pdf needs Chromium (Debian package 'chromium', or set "
                              "CLEARANCE_CHROMIUM); the HTML report needs nothing")
     try:
+        import jinja2  # noqa: F401
         import matplotlib  # noqa: F401
-    except ImportError:
-        raise ClearanceError("the report needs matplotlib: pip install 'clearance-engine[audit]'") \
+    except ImportError as exc:
+        raise ClearanceError(f"the report needs {exc.name}: pip install 'clearance-engine[audit]'") \
             from None
     corridor = "auto"
     if corridor_path:
@@ -488,11 +566,54 @@ def report_cmd(db, out_path, pdf, judgement_set, corridor_path, bin_m, paper):
         check_output_path(out_path, db)
         if pdf:
             check_output_path(Path(out_path).with_suffix(".pdf"), db)
-        out = write_report(store, out_path, judgement_set=judgement_set, corridor=corridor, bin_m=bin_m, paper=paper)
+        out = write_report(store, out_path, judgement_set=judgement_set, corridor=corridor, bin_m=bin_m, paper=paper,
+                           inspector=inspector, reviewer=reviewer)
     click.echo(f"report -> {out}", err=True)
     if pdf:
         pdf_path = print_pdf(out, Path(out).with_suffix(".pdf"))
         click.echo(f"pdf -> {pdf_path}", err=True)
+
+
+@command.command("evidence")
+@click.argument("db", type=_DB)
+@click.argument("track_id", metavar="TRACK_ID")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False),
+              help="Write the track's photos (JPEG) into this existing folder, named by track id, "
+                   "frame time (UTC, ISO 8601 basic) and camera.")
+@click.option("--json", "as_json", is_flag=True, help="List the photos as one JSON array.")
+def evidence_cmd(db, track_id, out_dir, as_json):
+    """The photos kept of violation track TRACK_ID (its first sighting and its
+    minimum, per camera; see docs/AUDIT.md): list them, or write them with --out."""
+    from ..audit.export import _utc_iso
+
+    with _open_reader(db) as store:
+        photos = store.evidence(track_id=track_id, jpeg=out_dir is not None)   # names an unknown track
+        if out_dir is not None:
+            folder = Path(out_dir)
+            if not folder.is_dir():
+                raise ClearanceError(f"track {track_id}: output folder {folder} does not exist")
+            for ph in photos:
+                # ISO 8601 basic (no ':' for other file systems), to the ns: names never collide
+                stamp = _utc_iso(ph["frame_ts"])[:19].replace("-", "").replace(":", "") + \
+                    f".{int(ph['frame_ts']) % 1_000_000_000:09d}Z"
+                name = f"{ph['track_id']}_{stamp}_{ph['camera']}.jpg"
+                ph["file"] = str(folder / "".join(c if c.isalnum() or c in "._-" else "_" for c in name))
+            for ph in photos:
+                check_output_path(ph["file"], db)
+                write_atomic(ph["file"], ph.pop("jpeg"))
+    for ph in photos:
+        ph["time"] = _utc_iso(ph["frame_ts"])
+    if as_json:
+        rows = [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in ph.items()}
+                for ph in photos]
+        click.echo(json.dumps(rows, allow_nan=False, indent=2))
+        return
+    if not photos:
+        click.echo(f"track {track_id}: no photos kept", err=True)
+    for ph in photos:
+        click.echo(f"photo {ph['id']}  {ph['track_id']}  {ph['time']}  {ph['camera']}  {ph['subject']}  "
+                   f"{ph['width_px']}x{ph['height_px']} px  {ph['kept']}  clearance {_m(ph['clearance_m'])}  "
+                   f"{ph['jpeg_bytes']} B" + (f"  -> {ph['file']}" if "file" in ph else ""))
 
 
 def _s(value) -> str:

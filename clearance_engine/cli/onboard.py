@@ -161,6 +161,17 @@ def _print_summary(summary) -> None:
                    f"{d['survey_temp_c']:.1f} degC ({d['how']})")
     elif d:
         click.echo(f"design     design_clearance_m null: {d.get('reason')}")
+    ws = d.get("wind_swing")
+    if ws and ws.get("reason"):
+        click.echo(f"wind swing not judged: {ws['reason']}")
+    elif ws:
+        from clearance_engine.audit.store import FindingsStore
+
+        with FindingsStore(summary.db_path, readonly=True) as store:
+            a = store.analysis_summary()
+        click.echo(f"wind swing {a['wind_swing']} findings at {ws['design_wind_ms']:g} m/s; side band seen along "
+                   f"{a['wind_swing_observed_m']:.0f} m of {a['wind_swing_swung_m']:.0f} m of edge conductor "
+                   "(elsewhere: not judged)")
     click.echo(f"findings   {summary.db_path}")
     for text in summary.warnings:
         click.echo(f"warning: {text}")

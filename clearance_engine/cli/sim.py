@@ -50,6 +50,12 @@ def command():
               help="Conductor temperature of the survey: the phase conductors are rendered at its sag, "
                    "conditions.yaml records it and groundtruth/design.csv holds the truth at 40 and 70 degC "
                    "(docs/ANALYSIS.md).")
+@click.option("--years-later", type=click.FloatRange(0.0, 100.0), default=0.0, show_default=True,
+              help="A later survey of the same world: the recording clock starts this many years "
+                   "(365.25 days) later, and the trees have grown by --tree-growth-m.")
+@click.option("--tree-growth-m", type=click.FloatRange(0.0, 20.0),
+              help="Every tree's top is this much higher than in the scene (default: --years-later x the "
+                   "rule table's tree growth rate, 0.3 m/year); groundtruth/growth.yaml records it.")
 @click.option("--force", is_flag=True, help="Write into a non-empty output folder.")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Flight folder to write.")
 def flight(scene, seed, profile, force, out_dir, **opts):
@@ -59,7 +65,8 @@ def flight(scene, seed, profile, force, out_dir, **opts):
     angles = {k: opts.pop(k) for k in ("upper_pitch_deg", "upper_roll_deg", "lower_pitch_deg", "lower_roll_deg")}
     rig = rig_spec(profile, **angles)
     # FlightLook's fields, by the same names; the others are write_flight's keywords
-    look = FlightLook(**{k: opts.pop(k) for k in ("masks", "camera_effects", "family", "survey_temp_c")})
+    look = FlightLook(**{k: opts.pop(k) for k in ("masks", "camera_effects", "family", "survey_temp_c",
+                                                  "years_later", "tree_growth_m")})
     res = write_flight(out_dir, scene, seed=seed, profile=profile, overwrite=force, rig=rig, look=look, **opts)
     w, h = res.rig.cameras[0].resolution
     click.echo(f"wrote {res.path}: scene {scene} seed {seed}, profile {profile}, {len(res.keyframes)} key frames, "

@@ -5,9 +5,11 @@
                 local processes; retried once, resumed on a second batch
     archive.py  many findings stores merged into one line archive (SQLite,
                 itself a findings store), ids remapped, provenance kept
-    postgis.py  the same archive in PostgreSQL/PostGIS (EPSG:4979 geometries)
+    postgis.py  the same archive in PostgreSQL/PostGIS (EPSG:4979 geometries);
+                every audit command on it, the writers through a locked copy
     history.py  obstacles matched across the surveys of a span: minimum
                 clearance per survey, change per year, new and removed ones
+                (and the measured tree growth the re-judge forecasts with)
 
 Nothing here imports torch or cv2 at module level: the per-flight work
 imports the onboard runner inside the task, in the worker process.

@@ -377,6 +377,7 @@ def _copy_run(archive, src: SourceStore, run: dict, rows: dict, new_run: int, se
     old = int(run["id"])
     f_off = _offset(archive, "frames", rows["frames"])
     m_off = _offset(archive, "measurements", rows["measurements"])
+    e_off = _offset(archive, "evidence", rows.get("evidence", []))
     old_prefix, new_prefix = f"R{old}:", f"R{new_run}:"
 
     def track(tid):
@@ -393,6 +394,12 @@ def _copy_run(archive, src: SourceStore, run: dict, rows: dict, new_run: int, se
         "judgements": {"judgement_set": lambda v: set_map[int(v)], "measurement_id": lambda v: int(v) + m_off},
         "tracks": {"judgement_set": lambda v: set_map[int(v)], "run_id": lambda v: new_run, "track_id": track},
         "run_state": {"run_id": lambda v: new_run},
+        # findings of their own kind: ids carry the run prefix like track ids (unique per archive)
+        "fall_in": {"judgement_set": lambda v: set_map[int(v)], "run_id": lambda v: new_run, "finding_id": track},
+        "wind_swing": {"judgement_set": lambda v: set_map[int(v)], "run_id": lambda v: new_run,
+                       "finding_id": track},
+        # photos: ids past the archive's (PostGIS draws none), their track's new id
+        "evidence": {"id": lambda v: int(v) + e_off, "run_id": lambda v: new_run, "track_id": track},
     }
     order = ["runs", "frames", "measurements", "judgements", "tracks", "run_state"]
     order += [t for t in rows if t not in order and t != "reviews"]

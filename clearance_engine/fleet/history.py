@@ -111,8 +111,10 @@ class _StoreReader(SqliteReader):
 
 
 def history_from(reader, name: str, *, spans=None, not_judged_since: str | None = None,
-                 match_radius_m: float = 3.0, link_m: float = 2.0) -> dict:
-    """survey_history over an open reader (closed at the end)."""
+                 match_radius_m: float = 3.0, link_m: float = 2.0, keep_points: bool = False) -> dict:
+    """survey_history over an open reader (closed at the end). keep_points:
+    each obstacle also gets ``points_xy``, (K, 2) plan m, its points of every
+    survey (for ``measured_growth``)."""
     archive = name
     try:
         since = _parse_date(not_judged_since) if not_judged_since else None
@@ -136,6 +138,10 @@ def history_from(reader, name: str, *, spans=None, not_judged_since: str | None 
     out_spans, new, removed = [], [], []
     for sid in span_ids:
         entry = _span_history(sid, by_span.get(sid, []), runs, match_radius_m, link_m)
+        for o in entry["obstacles"]:
+            xy = o.pop("_xy")
+            if keep_points:
+                o["points_xy"] = xy
         out_spans.append(entry)
         new += [o["id"] for o in entry["obstacles"] if o["state"] == "new"]
         removed += [o["id"] for o in entry["obstacles"] if o["state"] == "removed"]
@@ -309,7 +315,8 @@ def _span_history(span_id: str, rows: list[dict], runs: dict, radius: float, lin
             state = "first_seen"
         obstacles.append({"id": f"{span_id}:{ch['ground_class']}:{n}", "ground_class": ch["ground_class"],
                           "chainage_m": per[-1]["chainage_m"], "x": per[-1]["x"], "y": per[-1]["y"],
-                          "surveys": per, "change_m": change, "change_per_year_m": rate, "state": state})
+                          "surveys": per, "change_m": change, "change_per_year_m": rate, "state": state,
+                          "_xy": all_xy})
     judged_dates = [s["date"] for s in surveys if s["judged"]]
     for s in surveys:
         s.pop("_seen_xy")
@@ -328,6 +335,20 @@ def _slope(ts_ns, values) -> float | None:
         return None
     t = t - t.mean()
     return float((t * (v - v.mean())).sum() / (t * t).sum())
+
+
+def measured_growth(store, *, match_radius_m: float = 3.0, link_m: float = 2.0) -> list[dict]:
+    """The obstacles of an open FindingsStore (an archive) measured in two or
+    more surveys: span_id, ground_class, id, rate_m_per_year (growth toward
+    the line: minus the change per year of its minimum clearance), surveys
+    (how many), points_xy (K, 2) plan m of its points in every survey, in
+    the first run's local CRS. Empty for a store of one survey date."""
+    hist = history_from(_StoreReader(store), str(store.path), match_radius_m=match_radius_m, link_m=link_m,
+                        keep_points=True)
+    return [{"span_id": s["span_id"], "ground_class": o["ground_class"], "id": o["id"],
+             "rate_m_per_year": -float(o["change_per_year_m"]), "surveys": len(o["surveys"]),
+             "points_xy": o["points_xy"]}
+            for s in hist["spans"] for o in s["obstacles"] if o["change_per_year_m"] is not None]
 
 
 def format_history(hist: dict) -> str:
@@ -349,49 +370,38 @@ def format_history(hist: dict) -> str:
     return "\n".join(lines)
 
 
-def report_section(store) -> str | None:
-    """The inspection report's "Survey history" section (HTML) for a store
-    that is a line archive (has archive_sources); None for a flight's store."""
-    import html
-
+def report_section(store) -> dict | None:
+    """The inspection report's "Survey history" section as view data (plain
+    formatted strings; the audit report's history template draws it) for a
+    store that is a line archive (has archive_sources); None for a flight's store."""
     reader = _StoreReader(store)
     if not reader.has_table("archive_sources"):
         return None
     hist = history_from(reader, str(store.path))
 
-    def e(v):
-        return html.escape("" if v is None else str(v))
+    def s(v):
+        return "" if v is None else str(v)
 
-    out = ["<h2 id='history'>Survey history</h2>",
-           "<p>Obstacles matched across the surveys of each span (class and plan position within "
-           f"{hist['match_radius_m']:g} m); the minimum clearance per survey, the change per year "
-           "(negative: toward the line). Removed only where the later survey saw the place.</p>"]
-    for s in hist["spans"]:
-        dates = ", ".join(x["date"] for x in s["surveys"]) or "none"
-        out.append(f"<h3>span {e(s['span_id'])}</h3><p>surveys: {e(dates)}; last judged: "
-                   f"{e(s['last_judged'] or 'never')}</p>")
-        if not s["obstacles"]:
-            continue
-        rows = []
-        for o in s["obstacles"]:
-            per = "<br>".join(f"{e(p['date'])}: {p['min_clearance_m']:.2f} m" for p in o["surveys"])
-            rate = "" if o["change_per_year_m"] is None else f"{o['change_per_year_m']:+.2f}"
-            change = "" if o["change_m"] is None else f"{o['change_m']:+.2f}"
-            chain = "" if not math.isfinite(o["chainage_m"]) else f"{o['chainage_m']:.1f}"
-            rows.append(f"<tr><td><code>{e(o['id'])}</code></td><td>{e(o['ground_class'])}</td>"
-                        f"<td>{e(o['state'])}</td><td>{chain}</td><td>{per}</td><td>{change}</td>"
-                        f"<td>{rate}</td></tr>")
-        out.append("<table class='history-table'><thead><tr><th>obstacle</th><th>class</th><th>state</th>"
-                   "<th>chainage m</th><th>min clearance per survey</th><th>change m</th>"
-                   "<th>m per year</th></tr></thead><tbody>" + "".join(rows) + "</tbody></table>")
-    out.append(f"<p>New since the last survey: {e(', '.join(hist['new']) or 'none')}. "
-               f"Removed: {e(', '.join(hist['removed']) or 'none')}.</p>")
-    return "\n".join(out)
+    spans = []
+    for sp in hist["spans"]:
+        obstacles = [{"id": s(o["id"]), "ground_class": s(o["ground_class"]), "state": s(o["state"]),
+                      "chainage_m": f"{o['chainage_m']:.1f}" if math.isfinite(o["chainage_m"]) else "",
+                      "surveys": [{"date": s(p["date"]), "min_clearance_m": f"{p['min_clearance_m']:.2f}"}
+                                  for p in o["surveys"]],
+                      "change_m": "" if o["change_m"] is None else f"{o['change_m']:+.2f}",
+                      "change_per_year_m": "" if o["change_per_year_m"] is None
+                      else f"{o['change_per_year_m']:+.2f}"}
+                     for o in sp["obstacles"]]
+        spans.append({"span_id": s(sp["span_id"]),
+                      "dates": ", ".join(x["date"] for x in sp["surveys"]) or "none",
+                      "last_judged": s(sp["last_judged"] or "never"), "obstacles": obstacles})
+    return {"match_radius_m": f"{hist['match_radius_m']:g}", "spans": spans,
+            "new": ", ".join(hist["new"]) or "none", "removed": ", ".join(hist["removed"]) or "none"}
 
 
 def dumps(hist: dict) -> str:
     return json.dumps(hist, indent=2, allow_nan=False)
 
 
-__all__ = ["survey_history", "history_from", "report_section", "format_history", "open_reader",
+__all__ = ["survey_history", "history_from", "measured_growth", "report_section", "format_history", "open_reader",
            "SqliteReader", "SURFACE_CLASSES"]

@@ -13,11 +13,17 @@ BLOB -> bytea; the same primary keys), so a schema that grew is followed
 each with a GiST index, so QGIS opens the layers directly. Merges take an
 exclusive lock on runs: one merge at a time writes the archive.
 
+The audit commands work on it through local SQLite copies: ``snapshot``
+for the readers, ``edit`` for the writers (review, rejudge), which runs the
+store's own code on a copy taken under the lock and inserts the rows it
+added in the same transaction (rows already there are never changed).
+
 Needs psycopg 3 (the fleet extra).
 """
 from __future__ import annotations
 
 import sqlite3
+from pathlib import Path
 
 from . import FleetError
 from .archive import ARCHIVE_DDL
@@ -180,6 +186,13 @@ class PostgisArchive:
             "WHERE geom IS NULL AND lon IS NOT NULL AND lat IS NOT NULL AND h IS NOT NULL AND run_id = %s",
             (run_id,))
 
+    def fill_geometry(self) -> None:
+        """Geometry of the rows a command added (tracks of a re-judge)."""
+        for table in GEOMETRY_TABLES:
+            self.conn.execute(
+                f'UPDATE "{table}" SET geom = ST_SetSRID(ST_MakePoint(lon, lat, h), {SRID}) '
+                "WHERE geom IS NULL AND lon IS NOT NULL AND lat IS NOT NULL AND h IS NOT NULL")
+
     def close(self):
         self.conn.close()
 
@@ -206,48 +219,162 @@ class PostgisReader:
         self.conn.close()
 
 
-__all__ = ["PostgisArchive", "PostgisReader", "findings_schema", "schema_ddl", "SRID"]
+__all__ = ["PostgisArchive", "PostgisReader", "findings_schema", "schema_ddl", "snapshot", "edit", "SRID"]
 
 
-def snapshot(dsn: str) -> "Path":
+def _fill_sqlite(lite: sqlite3.Connection, query) -> None:
+    """Copy into the SQLite findings store ``lite`` every table and column it
+    shares with the PostgreSQL archive that ``query(sql, args)`` reads
+    (geometry left out), in one transaction."""
+    lite.executescript(ARCHIVE_DDL)
+    have: dict[str, list[str]] = {}
+    for r in query("SELECT table_name, column_name FROM information_schema.columns "
+                   "WHERE table_schema = current_schema() ORDER BY ordinal_position", ()):
+        have.setdefault(r["table_name"], []).append(r["column_name"])
+    tables = [r[0] for r in lite.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
+    lite.execute("BEGIN")
+    for table in tables:
+        if table not in have:
+            continue
+        mine = [r[1] for r in lite.execute(f'PRAGMA table_info("{table}")')]
+        cols = [c for c in mine if c in have[table]]
+        names = ", ".join(f'"{c}"' for c in cols)
+        rows = query(f'SELECT {names} FROM "{table}"', ())
+        lite.executemany(f'INSERT INTO "{table}" ({names}) VALUES ({", ".join("?" * len(cols))})',
+                         [tuple(r[c] for c in cols) for r in rows])
+    lite.execute("COMMIT")
+
+
+def copy_name(dsn: str) -> str:
+    """The local copy's file name: the database's (what a reader names the store by)."""
+    import re
+    import urllib.parse
+
+    db = urllib.parse.urlsplit(dsn).path.strip("/") or "archive"
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", db) + ".db"
+
+
+def _local_copy(query, folder, name: str) -> Path:
+    from ..audit.store import FindingsStore
+
+    path = Path(folder) / name
+    FindingsStore(path).close()
+    lite = sqlite3.connect(str(path), isolation_level=None)
+    try:
+        _fill_sqlite(lite, query)
+    finally:
+        lite.close()
+    return path
+
+
+def snapshot(dsn: str) -> Path:
     """A local SQLite copy of a PostgreSQL archive (a findings store, removed
     at exit), for the audit commands that read a store: every table and
     column the findings schema and the archive share, geometry left out."""
     import atexit
     import shutil
     import tempfile
-    from pathlib import Path
-
-    from ..audit.store import FindingsStore
 
     reader = PostgisReader(dsn)
     folder = tempfile.mkdtemp(prefix="clearance-pg-snapshot-")
     atexit.register(shutil.rmtree, folder, True)
-    path = Path(folder) / "archive.db"
     try:
-        FindingsStore(path).close()
-        lite = sqlite3.connect(str(path), isolation_level=None)
-        try:
-            lite.executescript(ARCHIVE_DDL)
-            have = {r["table_name"]: [] for r in reader.query(
-                "SELECT table_name FROM information_schema.tables WHERE table_schema = current_schema()")}
-            for r in reader.query("SELECT table_name, column_name FROM information_schema.columns "
-                                  "WHERE table_schema = current_schema() ORDER BY ordinal_position"):
-                have.setdefault(r["table_name"], []).append(r["column_name"])
-            tables = [r[0] for r in lite.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
-            lite.execute("BEGIN")
-            for table in tables:
-                if table not in have:
-                    continue
-                mine = [r[1] for r in lite.execute(f'PRAGMA table_info("{table}")')]
-                cols = [c for c in mine if c in have[table]]
-                names = ", ".join(f'"{c}"' for c in cols)
-                rows = reader.query(f'SELECT {names} FROM "{table}"')
-                lite.executemany(f'INSERT INTO "{table}" ({names}) VALUES ({", ".join("?" * len(cols))})',
-                                 [tuple(r[c] for c in cols) for r in rows])
-            lite.execute("COMMIT")
-        finally:
-            lite.close()
+        return _local_copy(reader.query, folder, copy_name(dsn))
     finally:
         reader.close()
-    return path
+
+
+# --------------------------------------------------------------------------
+# writing commands (audit review, audit rejudge) on a PostgreSQL archive
+# --------------------------------------------------------------------------
+
+class EditedArchive:
+    """What ``edit`` hands out: ``path``, the local SQLite copy to run the
+    store's own code on, and ``name``, the archive as messages name it."""
+
+    def __init__(self, path, name: str):
+        self.path, self.name = path, name
+
+
+def _guard(lite: sqlite3.Connection) -> dict[str, int]:
+    """Each table's largest rowid, and triggers that refuse to change or
+    delete those rows: an edit may only add rows (what is copied back)."""
+    marks = {}
+    for (table,) in list(lite.execute("SELECT name FROM sqlite_master WHERE type = 'table' "
+                                      "AND name NOT LIKE 'sqlite_%'")):
+        top = lite.execute(f'SELECT coalesce(max(rowid), 0) FROM "{table}"').fetchone()[0]
+        marks[table] = int(top)
+        for op in ("UPDATE", "DELETE"):
+            lite.execute(f'CREATE TRIGGER "pg_keep_{table}_{op.lower()}" BEFORE {op} ON "{table}" '
+                         f"WHEN old.rowid <= {int(top)} BEGIN SELECT RAISE(ABORT, "
+                         f"'rows of the PostgreSQL archive are not changed here ({table})'); END")
+    return marks
+
+
+def _write_back(archive: "PostgisArchive", path, marks: dict[str, int]) -> dict[str, int]:
+    """Insert the rows the edit added to the local copy into the archive
+    (inside the archive's open transaction); {table: rows added}."""
+    lite = sqlite3.connect(str(path), isolation_level=None)
+    added = {}
+    try:
+        for table, top in marks.items():
+            if table not in archive.columns:
+                continue
+            cols = [r[1] for r in lite.execute(f'PRAGMA table_info("{table}")') if r[1] in archive.columns[table]]
+            names = ", ".join(f'"{c}"' for c in cols)
+            rows = lite.execute(f'SELECT {names} FROM "{table}" WHERE rowid > ? ORDER BY rowid', (top,)).fetchall()
+            if rows:
+                archive.insert(table, cols, rows)
+                added[table] = len(rows)
+    finally:
+        lite.close()
+    archive.fill_geometry()
+    return added
+
+
+def edit(dsn: str):
+    """A context manager for a command that writes a PostgreSQL archive:
+    the archive is locked (one writer, as a merge), copied into a local
+    SQLite findings store, the command runs the store's own code on that
+    copy (so it validates and writes as on SQLite), and the rows it added go
+    into the archive in the same transaction as the lock; on an error
+    nothing is written. Rows already in the archive are never changed."""
+    import contextlib
+    import shutil
+    import tempfile
+
+    from ..errors import ClearanceError
+
+    @contextlib.contextmanager
+    def cm():
+        archive = PostgisArchive(dsn)
+        folder = tempfile.mkdtemp(prefix="clearance-pg-edit-")
+        name = archive.describe()
+        try:
+            archive.begin()
+            path = _local_copy(archive.query, folder, copy_name(dsn))
+            lite = sqlite3.connect(str(path), isolation_level=None)
+            try:
+                marks = _guard(lite)
+            finally:
+                lite.close()
+            try:
+                yield EditedArchive(path, name)
+            except ClearanceError as exc:      # name the archive, not the local copy
+                exc.args = tuple(a.replace(str(path), name) if isinstance(a, str) else a for a in exc.args)
+                raise
+            psycopg, _ = _psycopg()
+            try:
+                _write_back(archive, path, marks)
+                archive.commit()
+            except psycopg.Error as exc:
+                raise FleetError(f"{name}: cannot write the archive, nothing written: "
+                                 f"{str(exc).strip().splitlines()[0] if str(exc).strip() else exc}") from None
+        except BaseException:
+            archive.rollback()
+            raise
+        finally:
+            archive.close()
+            shutil.rmtree(folder, ignore_errors=True)
+
+    return cm()

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from ..analysis import fallin
+from ..analysis import fallin, windswing
 from ..analysis.design import DesignModel, design_model, design_status, states_of
 from ..analysis.grading import DEFAULT_GRADING, years_to_violation
 from ..arrays import check_shape
@@ -43,6 +43,8 @@ class FrameResult:
     newly_confirmed: list[Track]
     partial: list[PartialObstacle] = field(default_factory=list)   # seen only in part
     fall_in: list = field(default_factory=list)    # analysis.fallin.FallInFinding touched
+    wind_swing: list = field(default_factory=list)   # analysis.windswing.WindSwingFinding touched
+    wind_observed: list = field(default_factory=list)   # (span, side, bin, reach_m, need_m) side bands seen
 
 
 # ground label -> class name, the last entry for a label outside GROUND_CLASSES
@@ -91,14 +93,20 @@ class Engine:
                 continue
             self.fall_in_classes.append((cls, GROUND_CLASSES.index(cls), margin))
         self.fall_in = fallin.FallInTracker()
+        # wind swing: the edge conductors at the design wind, judged against the wind_swing rows
+        self.wind = windswing.wind_swing_model(self.corridor, self.ruleset, self.design)
+        self.wind_rules = windswing.wind_swing_rules(self.ruleset, GROUND_CLASSES)
+        self.wind_swing = windswing.WindSwingTracker(self.grading)
         self.forecast_tracker = SpanTracker(confirm_frames=self.tracker.confirm_frames, gap_m=self.tracker.gap_m,
                                             associate_m=self.tracker.associate_m)
         if self.store is not None and self.run_id is not None and hasattr(self.store, "set_run_analysis"):
             self.store.set_run_analysis(self.run_id, design={**self.design.describe(),
                                                              "fall_in_notes": self.fall_in_notes,
+                                                             "wind_swing": self.wind_describe(),
                                                              "grading_order": self.grading.order},
                                         grading_source=self.grading.source)
             self.fall_in.restore(self.store.fall_in(run_id=self.run_id))
+            self.wind_swing.restore(self.store.wind_swing(run_id=self.run_id))
             self.forecast_tracker.restore(self.store.load_tracks(self.run_id, condition=FORECAST))
 
     def state(self) -> dict:
@@ -115,11 +123,13 @@ class Engine:
         self.last_state_bytes = encode_state(self.state())
         return self.last_state_bytes
 
-    def process(self, evidence: FrameEvidence) -> FrameResult:
+    def process(self, evidence: FrameEvidence, photos=None) -> FrameResult:
         """Judge one frame set's evidence (records.FrameEvidence), update the
         tracks, commit it, call observers. With a ground view, obstacles seen
         only in part beside the columns become suspected tracks, and each
-        column counts as observed no deeper than it stays wholly in view."""
+        column counts as observed no deeper than it stays wholly in view.
+        photos: ``photos(judgement, touched_tracks) -> [store.EvidencePhoto]``
+        (the onboard camera crops), committed with the frame set."""
         e = evidence
         frame_ts, conductor_points_world = e.frame_ts, e.conductor_points_world
         ground_points_world, ground_labels, ground_view = e.ground_points_world, e.ground_labels, e.ground_view
@@ -157,17 +167,32 @@ class Engine:
             cands = fallin.detect(int(frame_ts), ground_points_world, ground_labels, self.corridor, margin,
                                   tree_label=label)
             falls += self.fall_in.update(int(frame_ts), cands, margin)
+        wind = windswing.detect(judgement, ground_points_world, ground_labels, self.corridor, self.wind,
+                                self.wind_rules)
+        winds = self.wind_swing.update(int(frame_ts), wind.candidates)
         if self.store is not None:
             labels = np.asarray(ground_labels, dtype=np.int64)
             known = (labels >= 0) & (labels < len(GROUND_CLASSES))
             names = _CLASS_NAMES[np.where(known, labels, len(GROUND_CLASSES))]
             self.store.write_frame(self.run_id, judgement, touched, state=self._state_bytes(), fall_in=falls,
-                                   surface=(ground_points_world, names))
+                                   surface=(ground_points_world, names), wind_swing=winds,
+                                   wind_observed=wind.observed,
+                                   evidence=() if photos is None else photos(judgement, touched))
         if self.hook is not None:
             self.hook.clearance_on_frame_judged(judgement=judgement, frame_ts=int(frame_ts))
             for track in update.newly_confirmed:
                 self.hook.clearance_on_violation_confirmed(track=track)
-        return FrameResult(judgement, touched, list(update.newly_confirmed), partial, falls)
+        return FrameResult(judgement, touched, list(update.newly_confirmed), partial, falls, winds, wind.observed)
+
+    def wind_describe(self) -> dict:
+        """The wind-swing model of the run (design wind, edge conductors,
+        blowout) and the classes judged, or why nothing is."""
+        out = self.wind.describe()
+        out["classes"] = [{"class": c, "required_m": r, "margin_m": m} for c, _, r, m in self.wind_rules]
+        if not self.wind_rules:        # the first reason: no row to judge against
+            out["available"] = False
+            out["reason"] = f"{self.ruleset.id} has no wind_swing row for a perceived class"
+        return out
 
     def with_design(self, judgement: FrameJudgement, area) -> FrameJudgement:
         """The judgement with its design clearances and design statuses
@@ -205,27 +230,8 @@ class Engine:
     def forecast_mask(self, j: FrameJudgement) -> np.ndarray:
         """(N,) bool: trees that pass now (at survey and at design) but whose
         clearance growth closes within the grading's forecast window."""
-        n = len(j)
-        out = np.zeros(n, dtype=bool)
-        if n == 0:
-            return out
-        cls = np.asarray(j.ground_class, dtype=object)
-        tree = cls == "tree"
-        if not tree.any():
-            return out
         rate, _ = self.ruleset.growth_rate("tree")
-        if not rate > 0:
-            return out
-        c = np.asarray(j.clearance_m, dtype=np.float64)
-        if j.design_clearance_m is not None:
-            c = np.fmin(c, np.asarray(j.design_clearance_m, dtype=np.float64))   # the worse of the two
-        st = np.asarray(j.status, dtype=object)
-        dst = st if j.design_status is None else np.asarray(j.design_status, dtype=object)
-        with np.errstate(invalid="ignore"):
-            years = (c - np.asarray(j.threshold_m, dtype=np.float64)) / rate
-            out = tree & np.isfinite(years) & (years >= 0) & (years <= self.grading.forecast_years) \
-                & (st != VIOLATION) & (dst != VIOLATION)
-        return out
+        return forecast_mask(j, rate, self.grading.forecast_years)
 
     def grade(self, track: Track) -> None:
         """Set a track's severity grade (and a tree's growth forecast)."""
@@ -242,19 +248,46 @@ class Engine:
             self.hook.clearance_on_frame_degraded(frame_ts=int(frame_ts), reason=reason)
 
 
-def grade_track(track: Track, ruleset, grading=None) -> None:
+def forecast_mask(j: FrameJudgement, rate_m_per_year, forecast_years: float) -> np.ndarray:
+    """(N,) bool: trees that pass now (at survey and at design) but whose
+    clearance growth at ``rate_m_per_year`` (scalar or (N,)) closes within
+    ``forecast_years``."""
+    n = len(j)
+    out = np.zeros(n, dtype=bool)
+    if n == 0:
+        return out
+    tree = np.asarray(j.ground_class, dtype=object) == "tree"
+    rate = np.broadcast_to(np.asarray(rate_m_per_year, dtype=np.float64), (n,))
+    if not (tree & (rate > 0)).any():
+        return out
+    c = np.asarray(j.clearance_m, dtype=np.float64)
+    if j.design_clearance_m is not None:
+        c = np.fmin(c, np.asarray(j.design_clearance_m, dtype=np.float64))   # the worse of the two
+    st = np.asarray(j.status, dtype=object)
+    dst = st if j.design_status is None else np.asarray(j.design_status, dtype=object)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        years = np.where(rate > 0, (c - np.asarray(j.threshold_m, dtype=np.float64)) / rate, np.inf)
+        out = tree & np.isfinite(years) & (years >= 0) & (years <= forecast_years) \
+            & (st != VIOLATION) & (dst != VIOLATION)
+    return out
+
+
+def grade_track(track: Track, ruleset, grading=None, growth: tuple[float, str] | None = None) -> None:
     """Set a track's severity grade by ``grading`` (default: the table's, else
     the stated default) and, for a tree, its growth forecast (years until
-    growth closes its clearance, at the table's rate for the class)."""
+    growth closes its clearance) at ``growth`` = (m/year, "measured") where
+    the tree's growth was measured across surveys, else at the table's rate
+    for the class (growth_source "rule")."""
     grading = grading or getattr(ruleset, "grading", None) or DEFAULT_GRADING
     track.grade = None
     c, thr = track.min_clearance_m, track.threshold_m
     if not (math.isfinite(c) and math.isfinite(thr) and thr > 0):
         return            # seen only in part: its clearance is unknown
     cls, condition = split_condition(track.ground_class)
-    if cls == "tree" and hasattr(ruleset, "growth_rate"):
-        rate, _ = ruleset.growth_rate(cls)
+    if cls == "tree" and (growth is not None or hasattr(ruleset, "growth_rate")):
+        rate, source = growth if growth is not None else (ruleset.growth_rate(cls)[0], "rule")
         track.growth_m_per_year = float(rate)
+        track.growth_source = source
         track.years_to_violation = float(years_to_violation(c, thr, rate))
     if condition == FORECAST:
         years = track.years_to_violation

@@ -79,20 +79,24 @@ def test_kml_placemarks_styles_altitude_and_data(db):
     doc = root.find(f"{K}Document")
     desc = doc.find(f"{K}description").text
     assert "clampToGround" in desc and "ellipsoidal" in desc and "sea level" in desc
-    folders = {f.find(f"{K}name").text: f.findall(f"{K}Placemark") for f in doc.findall(f"{K}Folder")}
-    assert {k: len(v) for k, v in folders.items()} == {
-        "violations": 1, **{f"measurements_{k}": v for k, v in COUNTS.items()}}
+    top = {f.find(f"{K}name").text: f for f in doc.findall(f"{K}Folder")}
+    assert {k: len(f.findall(f"{K}Placemark")) for k, f in top.items()} == {
+        "violations": 0, **{f"measurements_{k}": v for k, v in COUNTS.items()}}
+    # violations sit in a folder per grade inside "violations" (this track has no grade)
+    folders = {f.find(f"{K}name").text: f.findall(f"{K}Placemark") for f in top["violations"].findall(f"{K}Folder")}
+    assert {k: len(v) for k, v in folders.items()} == {"violations_ungraded": 1}
+    folders.update({k: f.findall(f"{K}Placemark") for k, f in top.items() if k != "violations"})
     styles = {st.get("id"): st.find(f"{K}IconStyle/{K}color").text for st in doc.findall(f"{K}Style")}
     assert styles["status-violation"] == "ff0000ff" and styles["status-safe"] != styles["status-violation"]
     for name, marks in folders.items():
         for pm in marks:
-            status = name.split("_")[1] if name != "violations" else "confirmed"
+            status = name.split("_")[1] if name != "violations_ungraded" else "confirmed"
             assert pm.find(f"{K}styleUrl").text == f"#status-{status}"
             point = pm.find(f"{K}Point")
             assert point.find(f"{K}altitudeMode").text == KML_ALTITUDE_MODE == "clampToGround"
             lon, lat = map(float, point.find(f"{K}coordinates").text.split(","))  # 2D: no altitude
             assert 113.9 < lon < 114.0 and 30.9 < lat < 31.0
-    (track,) = folders["violations"]
+    (track,) = folders["violations_ungraded"]
     data = {d.get("name"): d.text for d in track.iter(f"{K}SimpleData")}
     assert data["id"] == TRACK and data["review"] == "accepted" and data["review_note"] == "crew confirmed"
     assert int(data["first_ts"]) == TS[0]  # ns kept exactly (a string field)
@@ -158,6 +162,9 @@ def test_ogrinfo_reads_every_export(db, tmp_path, fmt, suffix):
     res = run("export", db, "--format", fmt, "--out", out)
     assert res.exit_code == 0, res.output
     layers = ogrinfo(out)
+    line_layers = {"towers": 4, "spans": 3, "conductors": 18, "violation_extents": 1}
+    if fmt in ("kml", "gpkg"):  # the line's layers from the corridor model (fixtures/corridor_demo.yaml)
+        assert {k: layers.pop(k)["count"] for k in line_layers} == line_layers
     total = sum(v["count"] for v in layers.values())
     assert total == N_MEAS + 1, layers
     every = [f for v in layers.values() for f in v["fields"]]
@@ -172,11 +179,11 @@ def test_ogrinfo_reads_every_export(db, tmp_path, fmt, suffix):
             rows = list(csv.DictReader(io.StringIO(out.read_text())))
             assert len(rows) == N_MEAS + 1
     elif fmt == "kml":
-        assert layers["violations"]["count"] == 1
+        assert layers["violations_ungraded"]["count"] == 1 and layers["violations"]["count"] == 0
         assert {k: layers[f"measurements_{k}"]["count"] for k in COUNTS} == COUNTS
-        assert set(VIOLATION_PROPERTIES) <= set(layers["violations"]["fields"])
+        assert set(VIOLATION_PROPERTIES) <= set(layers["violations_ungraded"]["fields"])
         assert set(MEASUREMENT_PROPERTIES) <= set(layers["measurements_safe"]["fields"])
-        assert layers["violations"]["fields"]["min_clearance_m"] == "Real"
+        assert layers["violations_ungraded"]["fields"]["min_clearance_m"] == "Real"
     else:
         assert layers["measurements"]["count"] == N_MEAS and layers["violations"]["count"] == 1
         assert layers["measurements"]["fields"]["frame_ts"] == "Integer64"

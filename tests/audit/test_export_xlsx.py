@@ -12,7 +12,7 @@ import pytest
 
 openpyxl = pytest.importorskip("openpyxl", reason="openpyxl (the audit extra) not installed")
 
-from clearance_engine.audit.export_xlsx import MANIFEST_COLUMNS, SHEETS, write_xlsx  # noqa: E402
+from clearance_engine.audit.export_xlsx import MANIFEST_COLUMNS, REGISTER_SHEET_COLUMNS, SHEETS, write_xlsx  # noqa: E402
 from clearance_engine.audit.register import (
     COVERAGE_COLUMNS,
     REFLY_COLUMNS,
@@ -67,7 +67,7 @@ def test_sheets_headers_frozen_and_widths(book):
     out, counts, _, _ = book
     wb = openpyxl.load_workbook(out)
     assert wb.sheetnames == list(SHEETS)
-    headers = {"register": REGISTER_COLUMNS, "spans": SPAN_COLUMNS, "coverage": COVERAGE_COLUMNS,
+    headers = {"register": REGISTER_SHEET_COLUMNS, "spans": SPAN_COLUMNS, "coverage": COVERAGE_COLUMNS,
                "refly": REFLY_COLUMNS, "manifest": MANIFEST_COLUMNS}
     for name in SHEETS:
         ws = wb[name]
@@ -90,7 +90,7 @@ def test_register_sheet_row_per_violation_with_typed_cells(book):
     assert len(data) == len(tracks) == len(expected) == 1
     row = dict(zip(header, data[0]))
     exp = expected[0]
-    assert set(row) == set(REGISTER_COLUMNS)
+    assert set(row) == set(REGISTER_SHEET_COLUMNS) and row["photo"] is None   # no photos in this store
     for col in NUMBER_COLUMNS:
         assert isinstance(row[col], (int, float)) and not isinstance(row[col], bool), col
         assert row[col] == pytest.approx(exp[col], abs=1e-9), col
@@ -163,7 +163,7 @@ def test_without_corridor_and_on_an_empty_store(db, tmp_path):
         counts = write_xlsx(empty, tmp_path / "e.xlsx", None)
     assert counts["register"] == counts["coverage"] == counts["refly"] == 0
     wb = openpyxl.load_workbook(tmp_path / "e.xlsx")
-    assert _rows(wb["register"])[0] == list(REGISTER_COLUMNS)
+    assert _rows(wb["register"])[0] == list(REGISTER_SHEET_COLUMNS)
 
 
 def test_audit_export_xlsx_writes_the_register_from_the_cli(db, tmp_path):

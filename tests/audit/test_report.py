@@ -104,12 +104,13 @@ def test_report_is_self_contained_and_complete(report_html, reviewed_db):
         assert external not in text, external
     srcs = re.findall(r"src='([^']*)'", text)
     assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)
-    # 1 plan view + 1 span profile + 1 evidence thumbnail.
-    assert len(srcs) == 3
+    # 1 plan view + 1 span profile + 1 evidence thumbnail + 1 plan-and-profile sheet.
+    assert len(srcs) == 4
     with FindingsStore(reviewed_db, create=False) as s:
         m = s.manifest(1)
     for needle in (m.rules_id, m.rules_sha256, "gb50545", "rs2022-220kv", "220",
-                   m.corridor_line_id, "Re-fly list", "No image evidence", "flight-1", "audit-test"):
+                   m.corridor_line_id, "Re-fly list", "sketch of the stored measurement geometry", "flight-1",
+                   "audit-test", "id='no-wind-swing'"):
         assert needle in text, needle
     assert text.count('class="violation-row accepted"') == 1
     assert html.escape("crew confirmed <poplar>") in text and "<poplar>" not in text
@@ -177,7 +178,7 @@ def test_chromium_dom_has_the_violation_rows_and_rule_table(rendered, reviewed_d
     assert TRACK in text and 'class="rules-table"' in text
     with FindingsStore(reviewed_db, create=False) as s:
         assert s.manifest(1).rules_id in text
-    assert text.count("<img") == 3 and 'class="refly-table"' in text
+    assert text.count("<img") == 4 and 'class="refly-table"' in text
 
 
 @needs_chromium

@@ -1,5 +1,5 @@
-"""The line archive in PostgreSQL/PostGIS: a throwaway server (initdb in a temp
-folder, run as the `postgres` user, a free port), the surveys of
+"""The line archive in PostgreSQL/PostGIS: a throwaway server (conftest.py:
+initdb in a temp folder, run as the `postgres` user, a free port), the surveys of
 tests/fleet/test_archive.py merged into it; its history must equal the SQLite
 archive's. Skips with the reason where no server with PostGIS can start
 (`.ci/run` installs postgresql and postgresql-15-postgis-3).
@@ -7,12 +7,7 @@ archive's. Skips with the reason where no server with PostGIS can start
 from __future__ import annotations
 
 import math
-import os
-import shutil
-import socket
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import pytest
@@ -27,70 +22,11 @@ from clearance_engine.cli import main  # noqa: E402
 from clearance_engine.fleet.archive import merge  # noqa: E402
 from clearance_engine.fleet.history import survey_history  # noqa: E402
 
-PG_BIN = Path("/usr/lib/postgresql/15/bin")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _as_postgres(*cmd, **kw):
-    # initdb refuses root: the server runs as the postgres user
-    if os.geteuid() == 0:
-        cmd = ("runuser", "-u", "postgres", "--", *cmd)
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=60, **kw)
-
 
 @pytest.fixture(scope="module")
-def pg_dsn():
-    initdb = PG_BIN / "initdb"
-    if not initdb.is_file():
-        pytest.skip("PostgreSQL 15 server not installed (apt-get install postgresql)")
-    if not list(Path("/usr/share/postgresql/15/extension").glob("postgis.control")):
-        pytest.skip("PostGIS not installed (apt-get install postgresql-15-postgis-3)")
-    if os.geteuid() == 0 and not shutil.which("runuser"):
-        pytest.skip("running as root without runuser: cannot start PostgreSQL as postgres")
-    # its own folder in /tmp (pytest's are root-only), owned by the server's user
-    root = Path(tempfile.mkdtemp(prefix="clearance-pg-"))
-    data, sock = root / "data", root / "sock"
-    sock.mkdir()
-    if os.geteuid() == 0:
-        import pwd
-
-        uid = pwd.getpwnam("postgres").pw_uid
-        for p in (root, sock):
-            os.chown(p, uid, -1)
-    try:
-        yield from _server(initdb, root, data, sock)
-    finally:
-        shutil.rmtree(root, ignore_errors=True)
-
-
-def _server(initdb, root, data, sock):
-    res = _as_postgres(str(initdb), "-D", str(data), "-A", "trust", "-U", "postgres", "--no-sync")
-    if res.returncode != 0:
-        pytest.skip(f"initdb failed: {res.stderr.strip()[:300]}")
-    port = _free_port()
-    log = root / "pg.log"
-    res = _as_postgres(str(PG_BIN / "pg_ctl"), "-D", str(data), "-l", str(log), "-w", "-t", "30",
-                       "-o", f"-p {port} -k {sock} -c listen_addresses=127.0.0.1 -c fsync=off", "start")
-    if res.returncode != 0:
-        tail = log.read_text()[-300:] if log.exists() else ""
-        pytest.skip(f"PostgreSQL did not start: {res.stderr.strip()[:300]} {tail}")
-    try:
-        dsn = f"postgresql://postgres@127.0.0.1:{port}/postgres"
-        with psycopg.connect(dsn, autocommit=True) as c:
-            try:
-                c.execute("CREATE EXTENSION IF NOT EXISTS postgis")
-            except psycopg.Error as exc:
-                pytest.skip(f"PostGIS extension cannot be created: {exc}")
-            c.execute("CREATE DATABASE line")
-            c.execute("CREATE DATABASE line2")
-        yield f"postgresql://postgres@127.0.0.1:{port}/line"
-    finally:
-        _as_postgres(str(PG_BIN / "pg_ctl"), "-D", str(data), "-m", "immediate", "-w", "stop")
+def pg_dsn(pg_database):
+    pg_database("line2")
+    return pg_database("line")
 
 
 @pytest.fixture(scope="module")
@@ -196,6 +132,11 @@ def test_audit_commands_read_the_postgis_archive_as_the_sqlite_one(pg_dsn, surve
     fa = json.loads((tmp_path / "a.geojson").read_text())
     fb = json.loads((tmp_path / "b.geojson").read_text())
     assert fa["features"] and fa["features"] == fb["features"]
-    # writing commands need the store itself: one error line
-    res = run.invoke(main, ["audit", "review", pg_dsn, "R1:T1-T2:tree:1", "--accept"])
-    assert res.exit_code == 2 and res.stderr.startswith("error: ")
+    # a writing command's user error: one line naming the target and the archive, nothing written
+    with psycopg.connect(pg_dsn) as c:
+        before = c.execute("SELECT count(*) FROM reviews").fetchone()[0]
+    res = run.invoke(main, ["audit", "review", pg_dsn, "R9:T1-T2:tree:1", "--accept"])
+    assert res.exit_code == 2 and res.stderr.startswith("error: ") and res.stderr.count("\n") == 1
+    assert "R9:T1-T2:tree:1" in res.stderr and "127.0.0.1" in res.stderr and "clearance-pg-edit" not in res.stderr
+    with psycopg.connect(pg_dsn) as c:
+        assert c.execute("SELECT count(*) FROM reviews").fetchone()[0] == before
