@@ -108,7 +108,11 @@ class ClassicalParams:
                      several spans); farther lines are down-weighted.
     min_half_width_px: narrowest drawn half band.
     centre_confidence: lines at least this confident go into the centreline
-                     mask (all go into the probability map).
+                     mask (all go into the probability map). 0.35, chosen
+                     on the development families' frames (results page,
+                     "Line detection per family"): at 0.5 thin conductors
+                     over crop rows, roofs or under a low sun, at 0.48-0.49,
+                     were left out.
     bin_deg:         orientation bin of the Hough voting.
     max_half_width_px: widest conductor half width measured.
     chroma_weight:   weight of the chroma (max - min of B, G, R) channel, on
@@ -135,7 +139,7 @@ class ClassicalParams:
     full_length: float = 0.4
     parallel_deg: float = 12.0
     min_half_width_px: float = 0.5
-    centre_confidence: float = 0.5
+    centre_confidence: float = 0.35
     bin_deg: float = 10.0
     max_half_width_px: float = 8.0
     chroma_weight: float = 1.0
