@@ -618,7 +618,7 @@ def geometry_thumbnail(track: dict, rows: list[dict], *, pad_m: float = 6.0) -> 
 # --------------------------------------------------------------------------
 
 PAPERS = {"a4": "A4", "letter": "letter"}         # CSS @page sizes for --paper
-SECTIONS = ("summary", "flight", "violations", "fall_in", "wind_swing", "plan", "spans", "sheets", "reviews", "history",
+SECTIONS = ("summary", "flight", "violations", "evidence", "fall_in", "wind_swing", "plan", "spans", "sheets", "reviews", "history",
             "manifest", "signoff")
 WORST_N = 5                                     # violations listed in the executive summary
 
@@ -740,6 +740,7 @@ def build_report(store: FindingsStore, *, judgement_set: int | None = None, corr
             "plan": _plan_view(r), "spans": _spans_view(r), "reviews": _reviews_view(r.store),
             "history": report_section(store), "manifest": _manifest_view(r), "summary": _summary_view(r),
             "sheets": _sheets_view(r), "signoff": {"inspector": inspector or "", "reviewer": reviewer or ""}}
+    view["evidence"] = [t for t in view["violations"] if t["photo"] is not None]
     view["sections"] = [s for s in SECTIONS if view[s] is not None]
     return _templates().get_template("report.html.j2").render(view)
 

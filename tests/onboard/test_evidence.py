@@ -339,6 +339,9 @@ def test_report_shows_each_violation_tracks_photo(flown):
         b64 = base64.b64encode(photos[t["id"]]["jpeg"]).decode("ascii")
         assert f"alt='photo {t['id']}' src='data:image/jpeg;base64,{b64}'" in html
         assert f"alt='evidence {t['id']}'" in html              # the sketch stays
+        # and at its own resolution in the evidence section, beside the sketch
+        block = html.split(f"id='evidence-{t['id']}'")[1].split("</div>")[0]
+        assert f"src='data:image/jpeg;base64,{b64}'" in block and f"alt='sketch {t['id']}'" in block
 
 
 def test_geojson_and_gpkg_violations_reference_their_photo_by_id(flown, tmp_path):
