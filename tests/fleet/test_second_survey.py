@@ -30,7 +30,7 @@ pytestmark = pytest.mark.slow
 
 GROWTH_M = 1.0
 RULE_RATE = 0.3          # gb50545's tree growth (rules/gb50545.yaml), which rs2022-220kv keeps
-TOL_M = 0.15
+TOL_M = 0.10          # issue 25: the growth within 0.1 m (measured 0.03 m at 1 m; docs/FLEET.md)
 SIM = ["sim", "flight", "--scene", "farmland", "--seed", "1", "--profile", "survey", "--keyframes", "2",
        "--frames-per-keyframe", "1", "--no-masks"]
 
