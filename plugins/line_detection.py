@@ -512,6 +512,10 @@ def profile_half_width(gray: np.ndarray, poly: np.ndarray, max_half: float) -> f
     return float(np.clip(0.5 * (hi - lo + 1) * step, 0.5, max_half))
 
 
+WEAK_DUPLICATE_RATIO = 0.5     # a line under half a parallel neighbour's confidence ...
+WEAK_DUPLICATE_WIDTHS = 3.0    # ... within 3 times their half widths of it is the same conductor
+
+
 def _suppress_duplicates(lines: list[DetectedLine], angle_tol: float, gap_px: float
                          ) -> list[DetectedLine]:
     """One line per conductor: a wide conductor (or one with a highlight
@@ -537,7 +541,12 @@ def _suppress_duplicates(lines: list[DetectedLine], angle_tol: float, gap_px: fl
             off_ln = (ln.points_px[inside] - big.points_px[0]) @ nrm
             off_big = np.interp(along[inside], span, (big.points_px - big.points_px[0]) @ nrm)
             off = float(np.median(off_ln - off_big))
-            if abs(off) > big.half_width_px + ln.half_width_px + gap_px:
+            reach = big.half_width_px + ln.half_width_px
+            # a much weaker parallel ridge a few widths off a strong line is
+            # its side lobe (a thick bundle's edge), not another conductor
+            if ln.confidence < WEAK_DUPLICATE_RATIO * big.confidence:
+                reach *= WEAK_DUPLICATE_WIDTHS
+            if abs(off) > reach + gap_px:
                 continue
             absorbed = True                 # the same conductor seen twice
             break
