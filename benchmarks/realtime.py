@@ -8,9 +8,9 @@ B then A then B..., each run a fresh process and store. Per run: the
 runner's wall time (``wall_s`` of the --json summary: from the runner's
 start, so the CLI's import and start-up are not counted) divided by the
 frame sets, the per-frame-set p95 processing latency, each stage's median
-and the measurement count (accuracy must not move). Then, with --paced, a
-5 Hz replay of a flight recorded at 5 Hz without gaps (12 frames of one
-key frame): frame sets dropped.
+and the measurement count (accuracy must not move). Then, with --paced, each
+flight replayed at its recorded rate (5 Hz within a key frame, 3 s of
+flight between key frames): frame sets dropped.
 
     .venv/bin/python benchmarks/realtime.py [--baseline REV] [--repeats 3] [--paced]
 
@@ -114,9 +114,14 @@ def print_table(results: dict, names: list[str]) -> None:
 
 
 def paced(exe: Path, work: Path) -> dict:
-    """5 Hz without gaps: 12 frames of one key frame, replayed at the recorded rate."""
-    flight = flight_path("farmland", "survey", 1, keyframes=1, per_keyframe=12)
-    return run_once(exe, flight, work / "paced.db", "--paced")
+    """Each flight replayed at its recorded rate (--paced): the upper pair at
+    5 Hz for each key frame's two frame sets, 3 s of flight between key
+    frames. Dropped frame sets and the processing time per flight."""
+    out = {}
+    for scene, profile, seed in FLIGHTS:
+        r = run_once(exe, flight_path(scene, profile, seed), work / f"paced-{scene}-{profile}.db", "--paced")
+        out[f"{scene}:{profile}:{seed}"] = {"dropped": r["dropped"], "p95_s": r["p95_s"]}
+    return out
 
 
 def main(argv=None) -> int:
@@ -141,9 +146,9 @@ def main(argv=None) -> int:
             print_table(results, list(exes))
             if args.paced:
                 p = paced(here, work)
-                results["paced_5hz"] = p
-                print(f"\npaced 5 Hz, 12 frame sets without gaps: {p['dropped']} dropped, "
-                      f"{p['s_per_fs']:.3f} s per frame set, p95 {p['p95_s']:.3f} s")
+                results["paced"] = p
+                print("\npaced at the recorded rate (12 frame sets each): " + ", ".join(
+                    f"{k} {v['dropped']} dropped (p95 {v['p95_s']:.3f} s)" for k, v in p.items()))
         finally:
             if args.baseline:
                 subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(work / "baseline" / "tree")],
