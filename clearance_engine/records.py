@@ -45,6 +45,16 @@ def with_condition(ground_class: str, condition: str) -> str:
     return ground_class if condition in (None, SURVEY) else f"{ground_class}@{condition}"
 
 
+# Why a line seen in a pair's left image measured nothing (issue 21: a
+# line seen is never silently dropped), in the order the chain loses it.
+LINE_NOT_MEASURED_REASONS = (
+    "no line in the right image",         # the right image's search found none
+    "no left-right match",                # both images, but no 3D line of enough points
+    "off the design corridor",            # 3D lines, all outside the plausibility gates
+    "depth too uncertain to measure",     # kept only to steer by (coarse)
+)
+
+
 @dataclass(frozen=True)
 class FrameEvidence:
     """What perception saw in one frame set, in the world frame (metres, z
@@ -93,6 +103,9 @@ class FrameEvidence:
                             as unmeasured, and only keep an alarm they show.
     design_offset_m:        float, m, the reconstructed lines' plan distance
                             from the design conductors (NaN: none).
+    lines_not_measured:     tuple of str: per line pair whose left image shows
+                            a line that gave no measuring point, why
+                            (LINE_NOT_MEASURED_REASONS).
     """
 
     frame_ts: int
@@ -114,6 +127,7 @@ class FrameEvidence:
     leaning_points_world: np.ndarray | None = None
     leaning_labels: np.ndarray | None = None
     design_offset_m: float = math.nan
+    lines_not_measured: tuple = ()
 
     @classmethod
     def of(cls, frame_ts, conductor_points_world, ground_points_world, ground_labels,

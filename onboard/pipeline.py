@@ -29,7 +29,7 @@ from clearance_engine.geo import geometry as geom
 from clearance_engine.judging.observability import ColumnParams, observe_columns
 from clearance_engine.judging.partial import GroundView
 from clearance_engine.pluginmanager import build_registry
-from clearance_engine.records import FrameEvidence
+from clearance_engine.records import LINE_NOT_MEASURED_REASONS, FrameEvidence
 
 from .fusion import ConductorFusion, FusionParams
 from .rectify import Rectifier, rectifiers
@@ -509,6 +509,7 @@ class Pipeline:
             observed_depth_m=obs.depth_m if obs is not None else np.zeros(0),
             column_reaches_surface=obs.reaches_surface if obs is not None else np.zeros(0, bool),
             camera_world=ground["camera"], timings_s=t, lines_seen=lines["lines_seen"],
+            lines_not_measured=lines["not_measured"],
             guidance_points_world=lines["guide"], ground_view=ground["view"],
             ray_ends_world=rays[measures], ray_labels=ground["end_labels"],
             unmeasured_points_world=np.vstack([rays[~measures], ground["sparse"]]),
@@ -543,7 +544,7 @@ class Pipeline:
         for k in cfg.line_pairs:
             self._prev_rows[k] = np.asarray(detected[k][0][1]).any(axis=1)
         t["line_detection"] += time.perf_counter() - t0
-        cond_world, cond_ids, lines_seen, line_prob, guide_world = [], [], 0, {}, []
+        cond_world, cond_ids, lines_seen, line_prob, guide_world, not_measured = [], [], 0, {}, [], []
         design_offset_m = math.nan
         for k in cfg.line_pairs:
             lr, rr = rectified[k]
@@ -559,18 +560,22 @@ class Pipeline:
                 cfg.max_line_sigma_m, along_rect=self._along_rect(k, pose) if self._line_along else None,
                 fits=self._line_fits)
             t["line_3d"] += time.perf_counter() - t0
+            ok = fine = None
             if keep.any():
                 world = self.rect_to_world(k, pose, pts[keep])
                 match = self.match_design(world)
                 design_offset_m = np.fmin(design_offset_m, self.design_offset_m(world, line_id[keep]))
                 ok = self.plausible_lines(match, line_id[keep], world)
+                fine = ok & ~coarse[keep]
                 if ok.any():
                     # coarse lines (metres off in depth) steer the UAV; they do not measure
-                    fine = ok & ~coarse[keep]
                     cond_world.append(world[fine])
                     cond_ids.append(match.conductor_id[fine])
                     guide_world.append(world[ok & coarse[keep]])
                     lines_seen += len(np.unique(line_id[keep][ok]))
+            why = not_measured_reason(cl_l, cl_r, keep, ok, fine)
+            if why is not None:
+                not_measured.append(why)
         cond = np.vstack(cond_world) if cond_world else np.empty((0, 3))
         cond_id = np.concatenate(cond_ids) if cond_ids else np.empty(0, dtype=object)
         t0 = time.perf_counter()
@@ -578,7 +583,7 @@ class Pipeline:
         t["line_3d"] += time.perf_counter() - t0
         guide = np.vstack([cond, *guide_world]) if sum(len(g) for g in guide_world) else None
         return {"cond": cond, "cond_id": cond_id, "lines_seen": lines_seen, "line_prob": line_prob,
-                "guide": guide, "design_offset_m": design_offset_m}
+                "guide": guide, "design_offset_m": design_offset_m, "not_measured": tuple(not_measured)}
 
     def _ground_evidence(self, fs: FrameSet, rectified: dict, lines: dict, t: dict) -> dict:
         """The ground pair's evidence in the world frame: every matched ray
@@ -997,6 +1002,23 @@ def _bgr(image: np.ndarray) -> np.ndarray:
     if image.ndim == 2:
         return np.repeat(image[:, :, None], 3, axis=2)
     return image
+
+
+def not_measured_reason(cl_left: np.ndarray, cl_right: np.ndarray, keep: np.ndarray,
+                        ok: np.ndarray | None, fine: np.ndarray | None) -> str | None:
+    """Why a pair whose left image shows a line measured nothing
+    (records.LINE_NOT_MEASURED_REASONS), or None (no line seen, or measured).
+    cl_left / cl_right: centreline masks; keep: the 3D points of lines long
+    enough; ok / fine: of those, the plausible ones and the ones that measure."""
+    if not np.any(cl_left) or (fine is not None and fine.any()):
+        return None
+    if not np.any(cl_right):
+        return LINE_NOT_MEASURED_REASONS[0]
+    if not np.any(keep):
+        return LINE_NOT_MEASURED_REASONS[1]
+    if ok is None or not ok.any():
+        return LINE_NOT_MEASURED_REASONS[2]
+    return LINE_NOT_MEASURED_REASONS[3]
 
 
 def reconstruct_lines(line3d, calibration, up_rect, centrelines, profiles, bands, step_m: float,

@@ -169,6 +169,9 @@ class RunSummary:
     violations_suspected: int = 0
     violations_confirmed: int = 0
     lines_seen_median: float = 0.0
+    # frame sets in which a pair's left image showed a line that measured
+    # nothing, by reason (records.LINE_NOT_MEASURED_REASONS)
+    lines_seen_not_measured: dict[str, int] = field(default_factory=dict)
     wall_s: float = 0.0
     interrupted: bool = False
     stop_reason: str = ""
@@ -697,6 +700,8 @@ class FlightRun:
         self.totals.append(time.perf_counter() - t_start)
         n_lines = int(perceived.lines_seen)
         self.lines.append(n_lines)
+        for why in set(getattr(perceived, "lines_not_measured", ())):
+            summary.lines_seen_not_measured[why] = summary.lines_seen_not_measured.get(why, 0) + 1
         summary.judged += 1
         self.judged_here.add(int(fs.frame_ts_ns))
         summary.measurements += len(result.judgement)

@@ -135,6 +135,9 @@ def _print_summary(summary) -> None:
                + f", {summary.dropped} dropped, {summary.skipped_already_stored} already stored")
     click.echo("status     " + ", ".join(f"{k} {v}" for k, v in summary.status_counts.items()))
     click.echo(f"violations {summary.violations_confirmed} confirmed, {summary.violations_suspected} suspected")
+    if summary.lines_seen_not_measured:
+        click.echo("lines seen, not measured (frame sets): " + ", ".join(
+            f"{why} {n}" for why, n in sorted(summary.lines_seen_not_measured.items())))
     t = summary.total_latency_s
     click.echo(f"latency    median {t['median']:.3f} s, p95 {t['p95']:.3f} s per frame set")
     for stage, v in summary.stage_latency_s.items():

@@ -457,3 +457,21 @@ def test_summary_has_stage_budgets_and_counts_over(tmp_path):
     with redirect_stdout(out):
         _print_summary(s)
     assert f"budget {bk.STAGE_BUDGETS_S['line_detection']:.3f} s, over in {(N_FLIGHT + 1) // 2}" in out.getvalue()
+
+
+class UnmeasuredPerception(SlowPerception):
+    """Sees a line in every frame set that never measures (no right-image line)."""
+
+    def perceive(self, fs):
+        import dataclasses
+
+        return dataclasses.replace(super().perceive(fs), lines_not_measured=("no line in the right image",) * 2)
+
+
+def test_summary_counts_frame_sets_with_a_line_seen_and_not_measured(tmp_path):
+    s = run_flight(FLIGHT, tmp_path / "f.db", pipeline=UnmeasuredPerception(0.0))
+    assert s.lines_seen_not_measured == {"no line in the right image": N_FLIGHT}     # once per frame set
+    out = io.StringIO()
+    with redirect_stdout(out):
+        _print_summary(s)
+    assert f"lines seen, not measured (frame sets): no line in the right image {N_FLIGHT}" in out.getvalue()

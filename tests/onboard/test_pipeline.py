@@ -1,6 +1,8 @@
 """Onboard perception chain: the pieces between the backends and the engine."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -460,3 +462,34 @@ def test_left_images_are_searched_whole_every_n_frame_sets_and_in_predicted_rows
     rows = pipe._search_rows(None, 0, (64, 48))
     out = pipe._detect_lines({0: (_image(True, 9), _image(True, 109))}, {0: rows})
     assert rows is not None and not rows.any() and det.calls == [] and not out[0][0][1].any()
+
+
+def test_not_measured_reason_names_where_a_seen_line_was_lost():
+    from clearance_engine.onboard.pipeline import not_measured_reason
+    from clearance_engine.records import LINE_NOT_MEASURED_REASONS as R
+
+    line = np.zeros((8, 8), bool)
+    line[3] = True
+    none = np.zeros((8, 8), bool)
+    t, f = np.array([True, True]), np.array([False, False])
+    assert not_measured_reason(none, line, t, t, t) is None            # no line seen on the left
+    assert not_measured_reason(line, line, t, t, t) is None            # measured
+    assert not_measured_reason(line, none, f, None, None) == R[0]
+    assert not_measured_reason(line, line, f, None, None) == R[1]
+    assert not_measured_reason(line, line, t, f, f) == R[2]
+    assert not_measured_reason(line, line, t, t, f) == R[3]
+
+
+def test_a_line_seen_but_not_measured_is_a_counted_reason_in_the_run_summary(tmp_path):
+    """The published fixture flight (256x192): its upper pair sees the
+    conductors, but their depth is too uncertain to measure from; the run
+    reports no measurement, and says why per frame set."""
+    from clearance_engine.onboard.run import run_flight
+    from clearance_engine.records import LINE_NOT_MEASURED_REASONS
+
+    flight = Path(__file__).resolve().parents[2] / "fixtures" / "flights" / "farmland-published-s0"
+    s = run_flight(flight, tmp_path / "p.db")
+    assert s.measurements == 0 and s.judged >= 1
+    assert s.lines_seen_not_measured and set(s.lines_seen_not_measured) <= set(LINE_NOT_MEASURED_REASONS)
+    assert 1 <= sum(s.lines_seen_not_measured.values()) <= s.judged * 2      # two line pairs at most
+    assert s.to_dict()["lines_seen_not_measured"] == s.lines_seen_not_measured
