@@ -26,6 +26,7 @@ import json
 import math
 import os
 import xml.etree.ElementTree as ET
+from contextlib import contextmanager
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
@@ -114,6 +115,21 @@ def write_atomic(path, data: str | bytes) -> Path:
         _remove_quietly(tmp)
         raise
     return path
+
+
+@contextmanager
+def replaced_when_done(path: Path):
+    """A temporary path next to ``path`` for a writer that takes a file name
+    (openpyxl, laspy): moved onto ``path`` when the block ends, removed
+    whatever happens; an OSError becomes OutputError naming ``path``."""
+    tmp = temp_path_for(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise output_failed(path, exc) from None
+    finally:
+        _remove_quietly(tmp)
 
 
 def _remove_quietly(path: Path) -> None:

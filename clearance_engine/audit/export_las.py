@@ -32,13 +32,12 @@ standard GPS time (GPS seconds - 1e9). laspy is imported only here (the
 from __future__ import annotations
 
 import json
-import os
 
 import numpy as np
 
 from ..errors import StoreError
 from ..records import SAFE, UNVERIFIED, VIOLATION, WARNING
-from .export import _resolve, check_output_path, output_failed, temp_path_for
+from .export import _resolve, check_output_path, replaced_when_done
 from .store import FindingsStore
 
 ASPRS_UNCLASSIFIED, ASPRS_GROUND, ASPRS_HIGH_VEGETATION = 1, 2, 5
@@ -162,17 +161,11 @@ def write_las(store: FindingsStore, path, judgement_set: int | None = None) -> d
     las.gps_time = _gps_time(pts["frame_ts"])
     las.clearance_m = pts["clearance_m"]
     las.status = pts["status"]
-    tmp = temp_path_for(path)
     try:
-        las.write(str(tmp))
-        os.replace(tmp, path)
-    except OSError as exc:
-        raise output_failed(path, exc) from None
+        with replaced_when_done(path) as tmp:
+            las.write(str(tmp))
     except ValueError as exc:          # laspy refusing the points
         raise StoreError(f"{path}: LAS export failed: {exc}") from None
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     classes, counts = np.unique(pts["classification"], return_counts=True)
     return {int(c): int(n) for c, n in zip(classes, counts)}
 

@@ -15,10 +15,9 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-import os
 
 from ..errors import StoreError
-from .export import _resolve, check_output_path, output_failed, temp_path_for
+from .export import _resolve, check_output_path, replaced_when_done
 from .register import (
     COVERAGE_COLUMNS,
     REFLY_COLUMNS,
@@ -199,15 +198,8 @@ def write_xlsx(store: FindingsStore, path, corridor, *, judgement_set: int | Non
     counts["photos"] = _photos(reg, store, register)
     wb.properties.title = f"clearance findings: {store.path.name}"
     wb.properties.creator = "clearance-engine"
-    tmp = temp_path_for(path)
-    try:
+    with replaced_when_done(path) as tmp:
         wb.save(tmp)
-        os.replace(tmp, path)
-    except OSError as exc:
-        raise output_failed(path, exc) from None
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return counts
 
 
