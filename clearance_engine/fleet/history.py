@@ -29,6 +29,7 @@ from collections import defaultdict
 
 import numpy as np
 
+from ..judging.tracker import cluster_xy
 from ..records import SAFE, VIOLATION, WARNING
 from . import FleetError
 
@@ -195,34 +196,6 @@ def _num(v) -> float:
     return math.nan if v is None else float(v)
 
 
-def _groups(pts: np.ndarray, link_m: float) -> list[np.ndarray]:
-    """Single-link groups of plan points (N, 2): index arrays."""
-    n = len(pts)
-    parent = np.arange(n)
-
-    def find(i):
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    cell = np.floor(pts / link_m).astype(np.int64)
-    buckets: dict[tuple, list[int]] = defaultdict(list)
-    for i, c in enumerate(map(tuple, cell)):
-        buckets[c].append(i)
-    for (cx, cy), members in buckets.items():
-        cand = [j for dx in (-1, 0, 1) for dy in (-1, 0, 1) for j in buckets.get((cx + dx, cy + dy), ())]
-        cand = np.array(cand)
-        for i in members:
-            d = np.hypot(*(pts[cand] - pts[i]).T)
-            for j in cand[d <= link_m]:
-                ri, rj = find(i), find(int(j))
-                if ri != rj:
-                    parent[rj] = ri
-    roots = np.array([find(i) for i in range(n)])
-    return [np.flatnonzero(roots == r) for r in np.unique(roots)]
-
-
 def _near(a: np.ndarray, b: np.ndarray, radius: float) -> bool:
     """Whether some point of a (N, 2) is within radius of some point of b (M, 2)."""
     if not len(a) or not len(b):
@@ -266,7 +239,7 @@ def _span_history(span_id: str, rows: list[dict], runs: dict, radius: float, lin
         cls = np.array([r["ground_class"] or "" for r in rs], dtype=object)
         for c in sorted({k for k in cls[seen] if k and k not in SURFACE_CLASSES}):
             idx = np.flatnonzero(seen & (cls == c))
-            for g in _groups(xy[idx], link_m):
+            for g in cluster_xy(xy[idx], link_m):
                 members = idx[g]
                 best = members[np.argmin(clear[members])]
                 r = rs[best]

@@ -163,7 +163,7 @@ class SpanTracker:
                     obstacles.append(self._make(j, span, cls, with_ch[part], c[part[0]], c[part[-1]]))
             no_ch = idx[~np.isfinite(ch)]
             if no_ch.size:
-                for part in _cluster_xy(np.asarray(j.points_world)[no_ch, :2], self.gap_m):
+                for part in cluster_xy(np.asarray(j.points_world)[no_ch, :2], self.gap_m):
                     sel = no_ch[part]
                     obstacles.append(self._make(j, span, cls, sel, math.nan, math.nan,
                                                 xy=np.asarray(j.points_world)[sel, :2]))
@@ -269,7 +269,7 @@ def _span_key(span) -> tuple[int, str]:
     return (0, "") if span is None else (1, str(span))
 
 
-def _cluster_xy(xy: np.ndarray, gap_m: float) -> list[np.ndarray]:
+def cluster_xy(xy: np.ndarray, gap_m: float) -> list[np.ndarray]:
     """Single-linkage clusters of (K, 2) points within ``gap_m``; index arrays."""
     k = len(xy)
     parent = np.arange(k)
