@@ -691,6 +691,7 @@ class _Report:
     by_span: dict
     bin_m: float
     m0: object
+    analysis: dict            # store.analysis_summary(jset)
 
 
 def _gather(store: FindingsStore, jset: int | None, corridor, bin_m: float) -> _Report:
@@ -711,7 +712,7 @@ def _gather(store: FindingsStore, jset: int | None, corridor, bin_m: float) -> _
         # A span without a measurement was not flown only when no frame set was
         # recorded at all; otherwise it may have been flown and judged nothing.
         "(not flown)" if not frames_all else "(no measurement)",
-        by_span, bin_m, manifests[0] if manifests else None)
+        by_span, bin_m, manifests[0] if manifests else None, store.analysis_summary(jset))
 
 
 def build_report(store: FindingsStore, *, judgement_set: int | None = None, corridor="auto",
@@ -761,7 +762,7 @@ def _flight_view(r: _Report) -> dict:
                           "standard": _e(std), "profile": _e(prof), "voltage_kv": _e(kv),
                           "rules_id": _e(s["rules_id"]), "sha256": _e(sha), "created": _e(s["created_at"]),
                           "note": _e(s["note"])})
-    analysis = store.analysis_summary(r.jset)
+    analysis = r.analysis
     design = []
     for ra in analysis["design"]:
         d = ra["design"] or {}
@@ -800,7 +801,7 @@ def _grade_columns(analysis: dict) -> dict:
 
 def _ordered_tracks(r: _Report) -> list[dict]:
     """Violation tracks, worst grade first, then by deficit (``severity``)."""
-    rank = {g: k for k, g in enumerate(grade_order_of(r.store.analysis_summary(r.jset)))}
+    rank = {g: k for k, g in enumerate(grade_order_of(r.analysis))}
     return sorted(r.tracks, key=lambda t: (rank.get(t.get("grade"), len(rank)), *severity(t)))
 
 
@@ -987,7 +988,7 @@ def _summary_view(r: _Report) -> dict:
         "spans_total": str(len(all_spans)), "spans_measured": str(len(measured & set(all_spans))),
         "spans_judged": str(len(judged & set(all_spans))),
         "spans_not_inspected": ", ".join(s for s in all_spans if s not in judged) or "none",
-        "counts": _count_columns(store, r.jset), "grades": _grade_columns(store.analysis_summary(r.jset)),
+        "counts": _count_columns(store, r.jset), "grades": _grade_columns(r.analysis),
         "tracks": str(len(r.tracks)), "worst": worst, "worst_n": str(WORST_N),
         "conductors": str(len(cov)), "conductors_not_inspected": str(sum(not c["measured"] for c in cov)),
         "judged_m": f"{judged_m:.1f}", "total_m": f"{total_m:.1f}",
