@@ -287,6 +287,10 @@ def _design_samples(corridor, step_m: float = 2.0) -> np.ndarray:
     return np.vstack(out) if out else np.empty((0, 3))
 
 
+AFFINE_STEP_M = 50.0     # probe distance of the per-frame-set affine rect <-> world map
+EARTH_RADIUS_M = 6371000.0
+
+
 class Pipeline:
     """Resolves the backends once; ``perceive(frame_set)`` per frame set."""
 
@@ -320,6 +324,7 @@ class Pipeline:
         self._prev_rows: dict[int, np.ndarray] = {}           # pair -> (H,) bool, last centreline rows
         self._since_side: int | None = None                   # frame sets since the side band was matched
         self._outer_offset_m = _outer_offsets(corridor)
+        self._affines: dict = {}                              # (pair, id(pose)) -> (pose, affine)
         for k in (*config.line_pairs, config.ground_pair):
             if k not in (0, 1):
                 raise ClearanceError(f"pair index {k}: pairs are 0 (upper, cam0/cam1) and 1 (lower, cam2/cam3)")
@@ -456,19 +461,48 @@ class Pipeline:
     def _pose(self, fs: FrameSet, k: int):
         return fs.upper_pose if k == 0 else fs.lower_pose
 
-    def rect_to_world(self, k: int, pose, points_rect) -> np.ndarray:
-        """(N, 3) rectified camera points of pair k -> world, through rig and pose."""
+    def exact_rect_to_world(self, k: int, pose, points_rect) -> np.ndarray:
+        """(N, 3) rectified camera points of pair k -> world, through rig,
+        pose, geodetic coordinates and the corridor's projection."""
         body = self.rect[k].rect_to_body(points_rect)
         ned = geom.body_to_ned(pose.q_body_to_ned, body)
         lat, lon, h = geom.ned_points_to_geodetic(pose.lat_deg, pose.lon_deg, pose.alt_m, ned)
         return self.corridor.to_world(lon, lat, h)
 
+    def _affine(self, k: int, pose) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A, t, A^-1) with world = A @ rect + t near pair k's camera at
+        ``pose``: the exact chain's Jacobian by central differences over
+        +-AFFINE_STEP_M. Within 200 m of the camera it differs from the
+        exact chain by under 3 mm (the Earth's curvature, d^2 / 2R, and the
+        projection's scale change are second order), and costs a matrix
+        product instead of two pyproj transforms per call (20-40 ms per
+        frame set). Kept for the current frame set's poses only."""
+        key = (k, id(pose))
+        hit = self._affines.get(key)
+        if hit is not None and hit[0] is pose:
+            return hit[1]
+        e = np.eye(3) * AFFINE_STEP_M
+        probe = self.exact_rect_to_world(k, pose, np.vstack([np.zeros(3), e, -e]))
+        A = (probe[1:4] - probe[4:7]).T / (2 * AFFINE_STEP_M)
+        fit = (A, probe[0], np.linalg.inv(A))          # the camera centre maps exactly
+        if len(self._affines) > 8:
+            self._affines.clear()
+        self._affines[key] = (pose, fit)
+        return fit
+
+    def rect_to_world(self, k: int, pose, points_rect) -> np.ndarray:
+        """(N, 3) rectified camera points of pair k -> world (see _affine)."""
+        A, t, _ = self._affine(k, pose)
+        world = check_shape(points_rect, ["N", 3], "points_rect") @ A.T + t
+        world[:, 2] += _curvature_m(world, t)
+        return world
+
     def world_to_rect(self, k: int, pose, points_world) -> np.ndarray:
-        lonlat = self.corridor.to_wgs84(points_world)
-        ned = geom.geodetic_to_ned_points(pose.lat_deg, pose.lon_deg, pose.alt_m,
-                                          lonlat[:, 1], lonlat[:, 0], lonlat[:, 2])
-        body = geom.ned_to_body(pose.q_body_to_ned, ned)
-        return geom.apply_transform(geom.invert_transform(self.rect[k].T_imu_rect), body)
+        """(N, 3) world points -> pair k's rectified camera frame (see _affine)."""
+        _, t, A_inv = self._affine(k, pose)
+        flat = np.array(points_world, dtype=np.float64).reshape(-1, 3)
+        flat[:, 2] -= _curvature_m(flat, t)
+        return (flat - t) @ A_inv.T
 
     def ground_view(self, k: int, pose, shape, camera_world) -> GroundView:
         """Pair k's left rectified image (H, W) as a view pyramid in world."""
@@ -813,6 +847,14 @@ class Pipeline:
                 if angle_deg > cfg.line_direction_allowance_deg + 3.0 * sigma_dir_deg:
                     keep[sel] = False
         return keep
+
+
+def _curvature_m(points_world: np.ndarray, origin_world: np.ndarray) -> np.ndarray:
+    """(N,) m: how far the ellipsoid falls below the tangent plane at
+    ``origin_world`` at each point's plan distance (d^2 / 2R): the part of
+    the exact rect -> world chain an affine map leaves out."""
+    d2 = (points_world[:, 0] - origin_world[0]) ** 2 + (points_world[:, 1] - origin_world[1]) ** 2
+    return d2 / (2.0 * EARTH_RADIUS_M)
 
 
 def _outer_offsets(corridor) -> dict:

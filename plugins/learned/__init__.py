@@ -14,6 +14,7 @@ data (see the report of issue 5): ``--backend learned`` selects them.
 """
 from __future__ import annotations
 
+import importlib.util
 import json
 from functools import lru_cache
 from pathlib import Path
@@ -35,11 +36,10 @@ LINE_WORK_LONG_SIDE = 640  # upper frames above this are processed downscaled (a
 
 
 def torch_available() -> bool:
-    try:
-        import torch  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    """Whether torch is installed, without importing it: registering the
+    learned backends must not cost a run torch's import (1.5-2.5 s on the
+    2-core VM) when they are not chosen; creating one imports it."""
+    return importlib.util.find_spec("torch") is not None
 
 
 def _check_image(image) -> np.ndarray:

@@ -159,11 +159,12 @@ def test_the_projection_agrees_with_the_perception_chain_and_inverts_the_camera(
     assert np.abs(ev.project(cam, fs.lower_pose, corridor, world) - px).max() < 1e-6
     # the same world points through the pipeline's rectified pair
     pipe = Pipeline.__new__(Pipeline)
-    pipe.rect, pipe.corridor = rectifiers(rig), corridor
+    pipe.rect, pipe.corridor, pipe._affines = rectifiers(rig), corridor, {}
     r = pipe.rect[1]
     rect = pipe.world_to_rect(1, fs.lower_pose, world)
     want = np.column_stack([r.focal_px * rect[:, 0] / rect[:, 2] + r.cx_px, r.focal_px * rect[:, 1] / rect[:, 2] + r.cy_px])
-    assert np.abs(r.rectify_points(ev.project(cam, fs.lower_pose, corridor, world)) - want).max() < 1e-6
+    # (the pipeline's map is the exact chain's affine fit: 0.06 mm at 30 m here, 0.002 px)
+    assert np.abs(r.rectify_points(ev.project(cam, fs.lower_pose, corridor, world)) - want).max() < 0.01
     # behind the camera: no pixel
     pose = fs.lower_pose
     lat, lon, h = geom.cam_points_to_geodetic(np.array([[0.0, 0.0, -5.0]]), cam.T_cam_imu, pose.q_body_to_ned,

@@ -543,3 +543,32 @@ def test_side_cells_are_kept_out_to_the_band_beyond_the_outermost_conductor(repo
     kept, labels = pipe._side_band(1, None, None, None, None, np.zeros((2, 2), bool), None)
     got = np.round(np.abs(corridor.locate(kept).lateral_m) - outer[span.id], 1)
     assert sorted(got.tolist()) == [2.0, 15.5]
+
+
+def test_the_per_frame_set_affine_map_agrees_with_the_exact_geodetic_chain(repo_root):
+    from clearance_engine.geo.corridor import load_corridor
+    from clearance_engine.onboard.flight import open_flight
+    from clearance_engine.onboard.pipeline import Pipeline, PipelineConfig
+    from clearance_engine.onboard.run import build_registry
+    from clearance_engine.onboard.sources import RecordedFlightSource
+
+    flight = repo_root / "fixtures" / "flights" / "farmland-survey-s0"
+    source = RecordedFlightSource(open_flight(flight))
+    pipe = Pipeline(source.rig, load_corridor(flight / "corridor.yaml"), PipelineConfig(),
+                    registry=build_registry())
+    try:
+        rng = np.random.default_rng(3)
+        pts = rng.uniform(-140.0, 140.0, (500, 3))
+        pts[:, 2] = np.abs(pts[:, 2]) + 5.0                  # in front of the camera
+        for fs in list(source)[:3]:
+            for k in (0, 1):
+                pose = pipe._pose(fs, k)
+                exact = pipe.exact_rect_to_world(k, pose, pts)
+                # within 5 mm out to 250 m (second order: the projection's plan terms)
+                assert np.abs(pipe.rect_to_world(k, pose, pts) - exact).max() < 0.005
+                assert np.abs(pipe.world_to_rect(k, pose, exact) - pts).max() < 0.005
+                # heights: the Earth's curvature is put back (without it, 2.6 mm at 180 m)
+                far = np.array([[180.0, 0.0, 10.0]])
+                assert abs(pipe.rect_to_world(k, pose, far)[0, 2] - pipe.exact_rect_to_world(k, pose, far)[0, 2]) < 3e-4
+    finally:
+        pipe.close()
