@@ -656,11 +656,21 @@ class Pipeline:
             lines_px = cv2.dilate((np.asarray(line_prob[k]) > 0.25).astype(np.uint8),
                                   np.ones((2 * m + 1, 2 * m + 1), np.uint8)) > 0
             roi &= ~lines_px
-        if roi.any():
-            g_rect, g_cls, g_measures = self._ground(k, lr, rr, classes, roi)
+        # The side band (every side_band_every-th frame set): the rest of the
+        # image but the conductors, matched together with the bands (one
+        # match of the whole image costs less than the two apart).
+        side_roi = None
+        if self._side_due():
+            side_roi = ~roi if lines_px is None else ~(roi | lines_px)
+        if roi.any() or (side_roi is not None and side_roi.any()):
+            g_rect, g_cls, g_measures, in_side = self._ground(k, lr, rr, classes, roi, side_roi)
         else:
             g_rect, g_cls, g_measures = np.empty((0, 3)), np.empty(0, dtype=np.uint8), np.empty(0, bool)
-        side = self._side_band(k, pose, lr, rr, classes, roi, lines_px) if self._side_due() else None
+            in_side = np.zeros(0, bool)
+        side = None
+        if side_roi is not None:
+            side = self._side_band(k, pose, g_rect[in_side], g_cls[in_side], g_measures[in_side])
+            g_rect, g_cls, g_measures = g_rect[~in_side], g_cls[~in_side], g_measures[~in_side]
         ok = np.isfinite(g_rect).all(axis=1) & (g_cls < 5)      # 255: sky / none
         rays = self.rect_to_world(k, pose, g_rect[ok]) if ok.any() else np.empty((0, 3))
         # Every ray proves what it saw; only those off a depth edge measure a
@@ -698,14 +708,12 @@ class Pipeline:
         self._since_side = since + 1
         return False
 
-    def _side_band(self, k, pose, left, right, classes, band_roi, lines_px) -> tuple[np.ndarray, np.ndarray]:
-        """The side evidence ((S, 3) world cells, (S,) labels): the ground
-        image outside the plumb-line bands (``band_roi``, matched already) and
-        the conductors, matched and reduced to cells, kept out to side_band_m
-        beyond each span's outermost conductor."""
+    def _side_band(self, k, pose, g_rect, g_cls, g_measures) -> tuple[np.ndarray, np.ndarray]:
+        """The side evidence ((S, 3) world cells, (S,) labels) from the points
+        matched outside the plumb-line bands and the conductors (rectified
+        frame, classes, measures-a-height flags): reduced to cells, kept out
+        to side_band_m beyond each span's outermost conductor."""
         cfg = self.config
-        roi = ~band_roi if lines_px is None else ~(band_roi | lines_px)
-        g_rect, g_cls, g_measures = self._ground(k, left, right, classes, roi)
         ok = np.isfinite(g_rect).all(axis=1) & (g_cls < 5) & g_measures
         if not ok.any():
             return np.empty((0, 3)), np.empty(0, dtype=np.int64)
@@ -719,29 +727,37 @@ class Pipeline:
         keep = np.abs(np.asarray(loc.lateral_m, dtype=np.float64)) <= reach     # NaN lateral: off the line
         return cells[keep], labels[keep]
 
-    def _ground(self, k, left, right, classes, roi):
-        """Ground points (rectified camera frame) and classes, matched at ground_scale."""
+    def _ground(self, k, left, right, classes, roi, side_roi=None):
+        """Ground points (rectified camera frame), classes, measures-a-height
+        flags and whether each lies in ``side_roi`` (all False without one),
+        matched at ground_scale in ``roi`` and ``side_roi`` together."""
         sc = self.config.ground_scale
         calib = self.rect[k]
+        if side_roi is not None:
+            roi = roi | side_roi
         if sc != 1.0:
             h, w = left.shape[:2]
             size = (max(1, round(w * sc)), max(1, round(h * sc)))
             left = cv2.resize(left, size, interpolation=cv2.INTER_AREA)
             right = cv2.resize(right, size, interpolation=cv2.INTER_AREA)
             classes = cv2.resize(classes, size, interpolation=cv2.INTER_NEAREST)
-            roi = cv2.resize(roi.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
+            roi, side_roi = (None if m is None else
+                             cv2.resize(m.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
+                             for m in (roi, side_roi))
             sx, sy = size[0] / w, size[1] / h
             # Pixel centres scale about -0.5 (cv2.resize's convention).
             calib = _Pinhole(calib.focal_px * sx, (calib.cx_px + 0.5) * sx - 0.5,
                              (calib.cy_px + 0.5) * sy - 0.5, calib.baseline_m)
         if self._ground_flags:
-            return self.ground3d.reconstruct(left, right, classes, calib, roi=roi, flags=True)
-        if self._ground_roi:
-            pts, cls = self.ground3d.reconstruct(left, right, classes, calib, roi=roi)
+            pts, cls, measures = self.ground3d.reconstruct(left, right, classes, calib, roi=roi, flags=True)
         else:
-            # the whole image: the plumb-line bands only narrow what is matched
-            pts, cls = self.ground3d.reconstruct(left, right, classes, calib)
-        return pts, cls, np.ones(len(pts), bool)
+            if self._ground_roi:
+                pts, cls = self.ground3d.reconstruct(left, right, classes, calib, roi=roi)
+            else:
+                # the whole image: the plumb-line bands only narrow what is matched
+                pts, cls = self.ground3d.reconstruct(left, right, classes, calib)
+            measures = np.ones(len(pts), bool)
+        return pts, cls, measures, _in_mask(pts, calib, side_roi)
 
     def plumb_line_roi(self, k: int, pose, cond_world: np.ndarray, shape) -> np.ndarray:
         """(H, W) bool: bands around the conductors' plumb lines in pair k's left image."""
@@ -847,6 +863,22 @@ class Pipeline:
                 if angle_deg > cfg.line_direction_allowance_deg + 3.0 * sigma_dir_deg:
                     keep[sel] = False
         return keep
+
+
+def _in_mask(points_rect: np.ndarray, calib, mask: np.ndarray | None) -> np.ndarray:
+    """(N,) bool: whether each rectified point's pixel (its projection,
+    rounded: matched points are triangulated from pixel centres) is in
+    ``mask`` (H, W); all False without a mask."""
+    out = np.zeros(len(points_rect), bool)
+    if mask is None or not len(points_rect):
+        return out
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.rint(calib.focal_px * points_rect[:, 0] / points_rect[:, 2] + calib.cx_px)
+        v = np.rint(calib.focal_px * points_rect[:, 1] / points_rect[:, 2] + calib.cy_px)
+    h, w = mask.shape
+    ok = (points_rect[:, 2] > 0) & np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    out[ok] = mask[v[ok].astype(np.intp), u[ok].astype(np.intp)]
+    return out
 
 
 def _curvature_m(points_world: np.ndarray, origin_world: np.ndarray) -> np.ndarray:

@@ -50,7 +50,9 @@ keep their values.
 Region of interest: ``roi`` (an (H, W) bool mask of the left image) limits
 the work to row strips and column intervals covering the mask (plus the
 disparity range and context margins), matched independently; pixels
-outside the mask are NaN. Cost scales with the covered area.
+outside the mask are NaN. Cost scales with the covered area; where the
+crops' margins would add up to more than the whole image, the whole image is
+matched once instead.
 
 Sparse (:func:`match_sparse`, backend ``"sift"``)
 --------------------------------------------------
@@ -281,6 +283,21 @@ def _intervals(cols: np.ndarray, gap: int) -> list[tuple[int, int]]:
     return list(zip(starts.tolist(), stops.tolist()))
 
 
+def _roi_crops(region: np.ndarray, strip_rows: int | None, row_margin: int, ctx: int) -> list[tuple]:
+    """The crops that cover ``region``: row strips, and in each the column
+    intervals holding region pixels, as ``(y0, y1, ya, yb, x0, x1, xa, xb)``
+    (kept rows and columns, then the matched ones with their margins)."""
+    h, w = region.shape
+    step = int(strip_rows) if strip_rows else max(64, h // 8)
+    out = []
+    for y0 in range(0, h, step):
+        y1 = min(h, y0 + step)
+        ya, yb = max(0, y0 - row_margin), min(h, y1 + row_margin)
+        for x0, x1 in _intervals(region[y0:y1].any(axis=0), gap=2 * ctx):
+            out.append((y0, y1, ya, yb, x0, x1, max(0, x0 - ctx), min(w, x1 + ctx)))
+    return out
+
+
 @dataclass(frozen=True)
 class SgmOptions:
     """Tuning of the semi-global matcher of :func:`match_dense` (its
@@ -359,15 +376,15 @@ def match_dense(left: np.ndarray, right: np.ndarray, *, max_disparity: float,
         keep = texture_ok
     else:
         region = check_shape(roi, [h, w], "roi", dtype=bool)
-        checked = np.full((h, w), np.nan, np.float32)
-        row_margin = block + 8
-        step = int(o.strip_rows) if o.strip_rows else max(64, h // 8)
-        for y0 in range(0, h, step):
-            y1 = min(h, y0 + step)
-            cols = region[y0:y1].any(axis=0)
-            ya, yb = max(0, y0 - row_margin), min(h, y1 + row_margin)
-            for x0, x1 in _intervals(cols, gap=2 * ctx):
-                xa, xb = max(0, x0 - ctx), min(w, x1 + ctx)
+        crops = _roi_crops(region, o.strip_rows, block + 8, ctx)
+        # The crops' margins overlap: where they cover more than the whole
+        # image would (bands over most of a survey frame: 1.4x), one match
+        # of the whole image is cheaper, and its paths see more context.
+        if sum((yb - ya) * (x1 - x0 + 2 * ctx) for _, _, ya, yb, x0, x1, _, _ in crops) >= h * (w + 2 * ctx):
+            checked = _match_crop(gl, gr, p, ctx, ctx, speckle_area, matchers)
+        else:
+            checked = np.full((h, w), np.nan, np.float32)
+            for y0, y1, ya, yb, x0, x1, xa, xb in crops:
                 crop = _match_crop(gl[ya:yb, xa:xb], gr[ya:yb, xa:xb], p,
                                    ctx - (x0 - xa), ctx - (xb - x1), speckle_area, matchers)
                 checked[y0:y1, x0:x1] = crop[y0 - ya:y1 - ya, x0 - xa:x1 - xa]

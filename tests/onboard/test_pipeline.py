@@ -536,11 +536,10 @@ def test_side_cells_are_kept_out_to_the_band_beyond_the_outermost_conductor(repo
     pipe = object.__new__(Pipeline)
     pipe.config, pipe.corridor, pipe._outer_offset_m = PipelineConfig(), corridor, outer
     # the matcher and the reduction are exercised end to end elsewhere; here the kept band
-    pipe._ground = lambda *a: (np.zeros((4, 3)), np.zeros(4, np.uint8), np.ones(4, bool))
     pipe.rect_to_world = lambda k, pose, p: cells
     import clearance_engine.onboard.pipeline as pl
     monkeypatch.setattr(pl, "reduce_cells", lambda ends, labels, *a, **k: (ends, labels, np.empty((0, 3))))
-    kept, labels = pipe._side_band(1, None, None, None, None, np.zeros((2, 2), bool), None)
+    kept, labels = pipe._side_band(1, None, np.zeros((4, 3)), np.zeros(4, np.uint8), np.ones(4, bool))
     got = np.round(np.abs(corridor.locate(kept).lateral_m) - outer[span.id], 1)
     assert sorted(got.tolist()) == [2.0, 15.5]
 
@@ -572,3 +571,21 @@ def test_the_per_frame_set_affine_map_agrees_with_the_exact_geodetic_chain(repo_
                 assert abs(pipe.rect_to_world(k, pose, far)[0, 2] - pipe.exact_rect_to_world(k, pose, far)[0, 2]) < 3e-4
     finally:
         pipe.close()
+
+
+def test_points_matched_together_are_split_back_by_the_pixel_they_came_from():
+    """The side band is matched in one call with the plumb-line bands; each
+    point goes back to its part by the pixel it was triangulated from."""
+    from clearance_engine.onboard.pipeline import _in_mask, _Pinhole
+
+    calib = _Pinhole(400.0, 319.5, 239.5, 0.3)
+    side = np.zeros((480, 640), bool)
+    side[:, :200] = True
+    ys, xs = np.mgrid[0:480:7, 0:640:7]
+    z = np.linspace(12.0, 60.0, xs.size)
+    pts = np.column_stack([(xs.ravel() - calib.cx_px) * z / calib.focal_px,
+                           (ys.ravel() - calib.cy_px) * z / calib.focal_px, z])
+    np.testing.assert_array_equal(_in_mask(pts, calib, side), xs.ravel() < 200)
+    assert not _in_mask(pts, calib, None).any()
+    behind = np.array([[2.0, 0.0, -5.0], [np.nan, 0.0, 10.0], [-500.0, 0.0, 10.0]])
+    assert not _in_mask(behind, calib, side).any()          # behind, NaN, outside the image

@@ -121,6 +121,30 @@ def test_roi_restricts_matching(planar_pair):
     assert np.isfinite(res.filled[roi]).all()
 
 
+def test_an_roi_over_most_of_the_image_is_matched_as_the_whole_image_once(planar_pair, monkeypatch):
+    """Issue 22: strips' margins over a wide ROI would cover more than the
+    image (a survey frame's plumb bands: 1.4x); then one whole-image match,
+    cut to the ROI, is the cheaper and equal answer. A thin band still
+    matches in crops."""
+    left, right, gt = planar_pair
+    calls = []
+    real = gs._match_crop
+    monkeypatch.setattr(gs, "_match_crop", lambda gl, *a: calls.append(gl.shape) or real(gl, *a))
+    wide = np.ones(gt.shape, bool)
+    wide[:, 100:110] = False                                   # a conductor's strip cut out
+    res = gs.match_dense(left, right, max_disparity=31, roi=wide, strip_rows=64)
+    assert calls == [gt.shape]
+    whole = gs.match_dense(left, right, max_disparity=31)
+    np.testing.assert_array_equal(np.isnan(res.strict), np.isnan(whole.strict) | ~wide)
+    np.testing.assert_array_equal(res.strict[wide & np.isfinite(res.strict)],
+                                  whole.strict[wide & np.isfinite(res.strict)])
+    calls.clear()
+    band = np.zeros(gt.shape, bool)
+    band[40:200, 150:170] = True
+    gs.match_dense(left, right, max_disparity=31, roi=band, strip_rows=64)
+    assert len(calls) == 4 and all(c[1] < gt.shape[1] for c in calls)      # 4 strips of 64 rows
+
+
 def test_roi_touching_left_border_and_empty_roi(constant_pair):
     left, right, gt = constant_pair
     roi = np.zeros(gt.shape, bool)
