@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -317,6 +317,7 @@ class Pipeline:
         ground_abilities = bk.abilities_of(bk.GROUND_RECONSTRUCTOR, self.ground3d)
         self._ground_roi, self._ground_flags = "roi" in ground_abilities, "flags" in ground_abilities
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="pair") if config.pair_threads > 1 else None
+        self._seg_pool = ThreadPoolExecutor(1, thread_name_prefix="segment") if config.pair_threads > 1 else None
         self.fusion = ConductorFusion(config.conductor_fusion)
         self.budgets = BudgetWatch()
         self._design_samples = _design_samples(corridor)
@@ -453,9 +454,26 @@ class Pipeline:
                 self._prev_rows[k] = rows
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
+        for pool in (self._pool, self._seg_pool):
+            if pool is not None:
+                pool.shutdown(wait=True)
+        self._pool = self._seg_pool = None
+
+    def _segment(self, image):
+        """A future of ``(classes, seconds)``: the segmenter on ``image``, on
+        the segmentation thread when configured (else done now)."""
+        def run():
+            t0 = time.perf_counter()
+            out = self.segmenter.segment(image)
+            return out, time.perf_counter() - t0
+        if self._seg_pool is not None:
+            return self._seg_pool.submit(run)
+        done = Future()
+        try:
+            done.set_result(run())
+        except Exception as exc:             # raised again where the result is taken
+            done.set_exception(exc)
+        return done
 
     # -- frames --------------------------------------------------------------
     def _pose(self, fs: FrameSet, k: int):
@@ -541,8 +559,11 @@ class Pipeline:
             raise ClearanceError("frame set has no images loaded")
         t = {s: 0.0 for s in STAGES}
         rectified = self._rectify_pairs(fs, t)
+        # The ground segmentation needs only the rectified ground image: it
+        # runs on its own thread while the conductors are found.
+        classes = self._segment(rectified[self.config.ground_pair][0])
         lines = self._conductors(fs, rectified, t)
-        ground = self._ground_evidence(fs, rectified, lines, t)
+        ground = self._ground_evidence(fs, rectified, lines, t, classes)
         t0 = time.perf_counter()
         # Every matched ray proves free space up to its end.
         cond = lines["cond"]
@@ -635,19 +656,18 @@ class Pipeline:
         return {"cond": cond, "cond_id": cond_id, "lines_seen": lines_seen, "line_prob": line_prob,
                 "guide": guide, "design_offset_m": design_offset_m, "not_measured": tuple(not_measured)}
 
-    def _ground_evidence(self, fs: FrameSet, rectified: dict, lines: dict, t: dict) -> dict:
+    def _ground_evidence(self, fs: FrameSet, rectified: dict, lines: dict, t: dict, segmented) -> dict:
         """The ground pair's evidence in the world frame: every matched ray
         (``rays``, ``measures`` where it measures a height), the judge's cells
         and their labels, cells too sparse to measure, the edge (leaning)
-        cells, the camera centre and the view."""
+        cells, the camera centre and the view. ``segmented``: the future of
+        the ground image's classes (_segment)."""
         cfg = self.config
         k = cfg.ground_pair
         pose = self._pose(fs, k)
         lr, rr = rectified[k]
         cond, line_prob = lines["cond"], lines["line_prob"]
-        t0 = time.perf_counter()
-        classes = self.segmenter.segment(lr)
-        t["segmentation"] += time.perf_counter() - t0
+        classes, t["segmentation"] = segmented.result()
         t0 = time.perf_counter()
         roi = self.plumb_line_roi(k, pose, cond, lr.shape[:2])
         lines_px = None

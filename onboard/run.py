@@ -6,7 +6,10 @@ both go through ``run_source`` (a :class:`FlightRun`: reader, loop,
 summary), with the same :class:`RunOptions`:
 
 * **Reader and queue.** A reader thread pulls frame sets from the source
-  into a bounded queue (``queue_size``); the main thread processes them.
+  into a bounded queue (``queue_size``). A perception thread perceives
+  frame set N+1 while the main thread judges and commits N (the store and
+  the tracker stay on the main thread, in frame order; not in a closed
+  loop, whose next frame set waits for this one's command).
   With a paced or live source (``drop_stale``) a full queue drops its
   *oldest* frame set when a new one arrives: the cameras do not wait for a
   slow computer, and what is judged is as fresh as it can be. The drops are
@@ -57,6 +60,7 @@ import dataclasses
 import functools
 import hashlib
 import math
+import queue
 import signal
 import sys
 import tempfile
@@ -219,6 +223,25 @@ def resolve_rules(corridor, standard=None, voltage_kv=None, rule_profile=None):
 # --------------------------------------------------------------------------
 
 _END = object()
+
+
+@dataclass
+class _Job:
+    """A perceived frame set on its way to the judge: the perception's
+    result or degraded reason, the corridor check's verdict and the judging
+    state as of this frame set."""
+    fs: object
+    t_read: float
+    perceive_s: float
+    perceived: object
+    reason: str | None
+    mismatch: list
+    state: dict
+
+
+@dataclass
+class _Failed:
+    error: BaseException
 
 
 class FrameQueue:
@@ -484,8 +507,10 @@ def run_source(source, *, corridor, corridor_path: Path, ruleset, db_path, info:
 class FlightRun:
     """One run of a frame set source into a findings store (the module
     docstring says what it does). A reader thread (:meth:`_read`) fills the
-    bounded queue; the main thread's loop (:meth:`_loop`) perceives, judges
-    and commits each frame set (:meth:`_process`); at the end, however the
+    bounded queue; the loop (:meth:`_loop`) perceives each frame set
+    (:meth:`_perceive_job`, on the perception thread one frame set ahead
+    where :meth:`_pipelined`) and judges and commits it on the main thread
+    (:meth:`_finish`); at the end, however the
     loop ended, the source is released (:meth:`_release`) and the summary
     built and the run ended in the store (:meth:`_summarise`). Use once:
     ``FlightRun(...).run()``, as :func:`run_source` does."""
@@ -522,6 +547,7 @@ class FlightRun:
         self.done: set[int] = set()          # frame sets stored (earlier sessions and this one)
         self.judged_here: set[int] = set()   # judged by this session
         self.reader_error: list[BaseException] = []
+        self._job_state: dict | None = None  # the state committed with the frame set being judged
 
     def _manifest(self) -> RunManifest:
         info, options, rig_path = self.info, self.options, self.info.rig_path
@@ -595,7 +621,12 @@ class FlightRun:
         return run_id
 
     def _extra_state(self) -> dict:
-        """Committed with every frame set beside the tracker (see _resume)."""
+        """Committed with every frame set beside the tracker (see _resume):
+        the state as of the frame set being committed (the perception
+        thread may be a frame set ahead)."""
+        return self._job_state if self._job_state is not None else self._state_now()
+
+    def _state_now(self) -> dict:
         out = {"corridor_check": self.check.state()}
         if hasattr(self.pipeline, "state"):
             out["pipeline"] = self.pipeline.state()
@@ -616,33 +647,97 @@ class FlightRun:
 
     def _loop(self) -> None:
         """Frame sets from the queue until the source ends or a stop."""
-        summary, q, status = self.summary, self.queue, self.options.status
+        if self._pipelined():
+            self._loop_pipelined()
+            return
+        summary = self.summary
         while True:
             if self.stop.is_set():
                 summary.interrupted = True
                 return
-            item = q.get(timeout=0.1)
-            if item is None:
-                continue
+            item = self._next_frame()
             if item is _END:
-                if self.reader_error:
-                    exc = self.reader_error[0]
-                    raise SourceError(f"{self.info.label or 'frame source'}: reading frame sets failed after "
-                                      f"{summary.frame_sets_read}: {type(exc).__name__}: {exc}") from exc
                 return
-            fs, t_read = item
-            ts = int(fs.frame_ts_ns)
-            if ts in self.done:
-                summary.skipped_already_stored += 1
-                if self.guided is not None and hasattr(self.source, "command"):
-                    self.source.command()      # not re-flown: hold and go on
-                continue
-            n_lines = self._process(fs)
-            self.latencies.append(time.perf_counter() - t_read)
-            self.done.add(ts)
-            summary.dropped = q.dropped
-            if status is not None:
-                status(summary, self.latencies[-1], n_lines)
+            if item is not None:
+                self._finish(self._perceive_job(*item))
+
+    def _pipelined(self) -> bool:
+        """Whether frame set N+1 is perceived while N is judged and committed:
+        not in a closed loop (the next frame set waits for this one's
+        command) nor with a single-threaded pipeline."""
+        return self.guided is None and getattr(self.options.config, "pair_threads", 1) > 1
+
+    def _loop_pipelined(self) -> None:
+        """The perception thread perceives frame set N+1 (and runs the
+        corridor check) while this thread judges and commits N: the store,
+        the engine and the tracker stay on this thread, in frame order. At
+        most one perceived frame set waits; at a stop or an error it is
+        still committed (nothing perceived is lost)."""
+        jobs: queue.Queue = queue.Queue(maxsize=1)
+        abort = threading.Event()
+        stopped = []
+
+        def hand(item) -> None:
+            while not abort.is_set():
+                try:
+                    jobs.put(item, timeout=0.1)
+                    return
+                except queue.Full:
+                    continue
+
+        def perceive() -> None:
+            try:
+                while not abort.is_set():
+                    if self.stop.is_set():
+                        stopped.append(True)
+                        return
+                    item = self._next_frame()
+                    if item is _END:
+                        return
+                    if item is not None:
+                        hand(self._perceive_job(*item))
+            except BaseException as exc:           # raised again on this thread
+                hand(_Failed(exc))
+            finally:
+                hand(_END)
+
+        worker = threading.Thread(target=perceive, name="perception", daemon=True)
+        worker.start()
+        try:
+            while True:
+                job = jobs.get()
+                if job is _END:
+                    break
+                if isinstance(job, _Failed):
+                    raise job.error
+                self._finish(job)
+        finally:
+            abort.set()
+            worker.join()
+        if stopped:
+            self.summary.interrupted = True
+
+    def _next_frame(self):
+        """The next frame set to perceive as ``(fs, t_read)``; None when none
+        came within 0.1 s or it was committed by an earlier session; _END
+        when the source is done. SourceError when the reader failed."""
+        summary = self.summary
+        item = self.queue.get(timeout=0.1)
+        if item is None:
+            return None
+        if item is _END:
+            if self.reader_error:
+                exc = self.reader_error[0]
+                raise SourceError(f"{self.info.label or 'frame source'}: reading frame sets failed after "
+                                  f"{summary.frame_sets_read}: {type(exc).__name__}: {exc}") from exc
+            return _END
+        fs, _ = item
+        if int(fs.frame_ts_ns) in self.done:
+            summary.skipped_already_stored += 1
+            if self.guided is not None and hasattr(self.source, "command"):
+                self.source.command()      # not re-flown: hold and go on
+            return None
+        return item
 
     def _perceive(self, fs):
         """(perceived or None, degraded reason or None) of one frame set."""
@@ -660,34 +755,47 @@ class FlightRun:
                 reason = f"perception: backend error {type(exc).__name__}: {text.splitlines()[0] if text else ''}"
         return perceived, reason
 
-    def _process(self, fs) -> int:
-        """One frame set: perceive, judge, commit, then guidance. Returns lines seen."""
+    def _perceive_job(self, fs, t_read: float) -> "_Job":
+        """Perceive one frame set and run the corridor check on it; with the
+        judging state as of this frame set (committed with it)."""
         t_start = time.perf_counter()
-        summary, engine = self.summary, self.engine
         perceived, reason = self._perceive(fs)
         mismatch = [] if perceived is None else self.check.observe(fs.frame_ts_ns, perceived)
-        if mismatch:
+        state = self._state_now()
+        return _Job(fs, t_read, time.perf_counter() - t_start, perceived, reason, mismatch, state)
+
+    def _finish(self, job: "_Job") -> None:
+        """Judge and commit a perceived frame set (or store it degraded), then
+        guidance and the status line."""
+        summary, engine, fs = self.summary, self.engine, job.fs
+        self._job_state = job.state
+        perceived, reason = job.perceived, job.reason
+        if job.mismatch:
             # the row's earlier frame sets measured nothing (no plausible line):
             # stored again, degraded; the newest of them keeps its state
-            for ts, why in mismatch[:-1]:
+            for ts, why in job.mismatch[:-1]:
                 engine.record_degraded(ts, why, state=engine.last_state_bytes)
                 if ts in self.judged_here:
                     self.judged_here.discard(ts)
                     summary.judged -= 1
                     summary.degraded[MISMATCH] = summary.degraded.get(MISMATCH, 0) + 1
-            reason, perceived = mismatch[-1][1], None
+            reason, perceived = job.mismatch[-1][1], None
         if perceived is None:
             key = reason.split(":")[0].split(" (")[0]
             summary.degraded[key] = summary.degraded.get(key, 0) + 1
             engine.record_degraded(fs.frame_ts_ns, reason)
             n_lines = 0
         else:
-            n_lines = self._judge(fs, perceived, t_start)
+            n_lines = self._judge(fs, perceived, job.perceive_s)
         if self.guided is not None:
             _guide(fs, perceived, self.guided, self.source, self.corridor, summary, n_lines, reason)
-        return n_lines
+        self.latencies.append(time.perf_counter() - job.t_read)
+        self.done.add(int(fs.frame_ts_ns))
+        summary.dropped = self.queue.dropped
+        if self.options.status is not None:
+            self.options.status(summary, self.latencies[-1], n_lines)
 
-    def _judge(self, fs, perceived, t_start: float) -> int:
+    def _judge(self, fs, perceived, perceive_s: float) -> int:
         """Judge and commit a perceived frame set; its timings and counts. Returns lines seen."""
         summary, engine = self.summary, self.engine
         t0 = time.perf_counter()
@@ -697,7 +805,7 @@ class FlightRun:
         perceived.timings_s["judge"] = time.perf_counter() - t0
         for s in STAGES:
             self.stage_times[s].append(perceived.timings_s.get(s, 0.0))
-        self.totals.append(time.perf_counter() - t_start)
+        self.totals.append(perceive_s + time.perf_counter() - t0)      # the work, not the wait
         n_lines = int(perceived.lines_seen)
         self.lines.append(n_lines)
         for why in set(getattr(perceived, "lines_not_measured", ())):

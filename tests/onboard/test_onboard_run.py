@@ -151,6 +151,47 @@ def test_unpaced_replay_processes_every_frame_set(tmp_path):
     assert len(set(p.seen)) == 3 * N_FLIGHT and p.seen == sorted(p.seen)
 
 
+def test_frame_set_n_plus_1_is_perceived_while_n_is_judged_and_the_store_is_the_same(tmp_path):
+    """Issue 22: perception runs one frame set ahead of the judge and the
+    commit (the store stays on the main thread). The judge of frame set N
+    waits until frame set N+1's perception has started: without the
+    perception thread it never would. A single-threaded run stores the same."""
+    import dataclasses
+
+    from clearance_engine.geo.corridor import load_corridor
+    from clearance_engine.onboard.pipeline import PipelineConfig
+
+    corridor = load_corridor(FLIGHT / "corridor.yaml")
+    threads, started = [], {}
+
+    class Ahead(RingPerception):
+        def perceive(self, fs):
+            threads.append(threading.current_thread().name)
+            started.setdefault(int(fs.frame_ts_ns), threading.Event()).set()
+            return super().perceive(fs)
+
+    waited = []
+    order = sorted(int(f.frame_ts_ns) for f in RecordedFlightSource(FLIGHT))
+
+    def judged(ts, result, perceived):
+        nxt = order.index(int(ts)) + 1
+        if nxt < len(order):
+            ev = started.setdefault(order[nxt], threading.Event())
+            waited.append(ev.wait(timeout=10.0))
+
+    s = run_flight(FLIGHT, tmp_path / "a.db", pipeline=Ahead(corridor), options=RunOptions(progress=judged))
+    assert s.judged == N_FLIGHT and waited == [True] * (N_FLIGHT - 1)
+    assert set(threads) == {"perception"}
+    single = RunOptions(config=dataclasses.replace(PipelineConfig(), pair_threads=1))
+    threads.clear()
+    run_flight(FLIGHT, tmp_path / "b.db", pipeline=RingPerception(corridor), options=single)
+    rows = []
+    for db in ("a.db", "b.db"):
+        with FindingsStore(tmp_path / db) as store:
+            rows.append([(m["frame_ts"], m["clearance_m"], m["status"]) for m in store.measurements()])
+    assert rows[0] == rows[1] and len(rows[0]) == N_FLIGHT
+
+
 class RingPerception(SlowPerception):
     """One conductor point on a design conductor beside the UAV, 8 m above a
     ring of 12 ground points 0.65 m from it in plan, 0.1 m apart in height:
