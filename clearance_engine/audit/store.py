@@ -863,11 +863,14 @@ class FindingsStore:
             keep = np.linspace(0, len(pts) - 1, SURFACE_POINTS_PER_FRAME).astype(np.int64)
             pts, cls = pts[keep], cls[keep]
         vox = np.floor(pts / SURFACE_VOXEL_M).astype(np.int64)
+        # whole columns to Python at once (a frame set holds thousands of points)
+        names = {c: _str(c) for c in set(cls.tolist())}
+        n = len(pts)
         db.executemany(
             "INSERT OR IGNORE INTO surface_points (run_id, ix, iy, iz, frame_ts, x, y, z, ground_class) "
             "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            [(int(run_id), int(v[0]), int(v[1]), int(v[2]), int(ts), float(p[0]), float(p[1]), float(p[2]),
-              _str(c)) for v, p, c in zip(vox, pts, cls)])
+            zip([int(run_id)] * n, *vox.T.tolist(), [int(ts)] * n, *pts.T.tolist(),
+                [names[c] for c in cls.tolist()]))
 
     def _insert_evidence(self, db, run_id: int, ts: int, photos: list[tuple]) -> None:
         rows = [(int(run_id), track_key(run_id, p[0]), ts, *p[1:]) for p in photos]

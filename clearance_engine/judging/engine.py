@@ -404,7 +404,10 @@ def _enc(v):
         return [_enc(x) for x in v]
     if isinstance(v, np.ndarray):
         if v.dtype == object:
-            return {"__obj__": [_enc(x) for x in v.tolist()], "shape": list(v.shape)}
+            items = v.tolist()
+            if v.ndim == 1 and all(type(x) is str for x in items):    # conductor ids: as _enc gives them
+                return {"__obj__": items, "shape": list(v.shape)}
+            return {"__obj__": [_enc(x) for x in items], "shape": list(v.shape)}
         code = next((c for c, t in _NUMERIC.items() if v.dtype == t), None)
         if code is None:
             raise StoreError(f"judging state: arrays of {v.dtype} are not encoded")
