@@ -17,6 +17,9 @@ flight between key frames): frame sets dropped.
 --baseline REV: a git revision; it is checked out into a temporary
 worktree and installed as a wheel into a temporary venv that borrows this
 venv's dependencies (so only our code differs). Without it, only this tree.
+CPU s/fs: the whole process's CPU time (every thread, start-up included,
+from the child's rusage) per frame set: on 2 cores the wall time per frame
+set cannot fall below half of it.
 Targets: <= 0.20 s per frame set and p95 <= 0.30 s on 2 cores.
 """
 from __future__ import annotations
@@ -24,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -65,19 +69,24 @@ def baseline_exe(rev: str, work: Path) -> Path:
 
 def run_once(exe: Path, flight: Path, db: Path, *extra: str) -> dict:
     env = dict(os.environ, OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "2"))
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     res = subprocess.run([str(exe), "onboard", "run", "--source", str(flight), "--db", str(db), "--json",
                           *extra], capture_output=True, text=True, env=env, cwd=str(db.parent))
     if res.returncode != 0:
         raise SystemExit(f"{exe} on {flight}: exit {res.returncode}\n{res.stderr[-2000:]}")
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     s = json.loads(res.stdout)
     n = max(1, s["judged"] + sum(s["degraded"].values()))
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return {"s_per_fs": s["wall_s"] / n, "p95_s": s["total_latency_s"]["p95"], "measurements": s["measurements"],
+            "cpu_per_fs": cpu / n,
             "stages": {k: v["median"] for k, v in s["stage_latency_s"].items()}, "dropped": s["dropped"]}
 
 
 def median_of(runs: list[dict]) -> dict:
     return {"s_per_fs": statistics.median(r["s_per_fs"] for r in runs),
             "p95_s": statistics.median(r["p95_s"] for r in runs),
+            "cpu_per_fs": statistics.median(r["cpu_per_fs"] for r in runs),
             "measurements": sorted({r["measurements"] for r in runs}),
             "stages": {k: statistics.median(r["stages"][k] for r in runs) for k in runs[0]["stages"]}}
 
@@ -95,7 +104,8 @@ def compare(exes: dict[str, Path], repeats: int, work: Path) -> dict:
 
 
 def print_table(results: dict, names: list[str]) -> None:
-    head = ["flight"] + [f"{n} s/fs" for n in names] + [f"{n} p95 s" for n in names] + ["measurements"]
+    head = (["flight"] + [f"{n} s/fs" for n in names] + [f"{n} p95 s" for n in names]
+            + [f"{n} CPU s/fs" for n in names] + ["measurements"])
     if len(names) == 2:
         head.insert(3, "new/old")
     print("| " + " | ".join(head) + " |")
@@ -105,6 +115,7 @@ def print_table(results: dict, names: list[str]) -> None:
         if len(names) == 2:
             row.append(f"{per[names[1]]['s_per_fs'] / per[names[0]]['s_per_fs']:.2f}")
         row += [f"{per[n]['p95_s']:.3f}" for n in names]
+        row += [f"{per[n]['cpu_per_fs']:.3f}" for n in names]
         row.append(" / ".join(",".join(map(str, per[n]["measurements"])) for n in names))
         print("| " + " | ".join(row) + " |")
     stages = list(next(iter(results.values()))[names[-1]]["stages"])

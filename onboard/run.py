@@ -177,6 +177,9 @@ class RunSummary:
     # nothing, by reason (records.LINE_NOT_MEASURED_REASONS)
     lines_seen_not_measured: dict[str, int] = field(default_factory=dict)
     wall_s: float = 0.0
+    # CPU seconds of the whole process over the same span (all threads): on
+    # 2 cores a frame set takes at least cpu_s / 2 / frame sets of wall time
+    cpu_s: float = 0.0
     interrupted: bool = False
     stop_reason: str = ""
     guided: bool = False
@@ -517,7 +520,7 @@ class FlightRun:
 
     def __init__(self, source, *, corridor, corridor_path: Path, ruleset, db_path, info: SourceInfo,
                  pipeline=None, options: RunOptions = RunOptions(), guided: Guided | None = None):
-        self.t_run = time.perf_counter()
+        self.t_run, self.c_run = time.perf_counter(), time.process_time()
         self.source, self.corridor, self.corridor_path = source, corridor, corridor_path
         self.ruleset, self.db_path, self.info = ruleset, db_path, info
         self.options, self.guided = options, guided
@@ -851,6 +854,7 @@ class FlightRun:
         summary.latency_s = _stats(self.latencies)
         summary.lines_seen_median = float(np.median(self.lines)) if self.lines else 0.0
         summary.wall_s = time.perf_counter() - self.t_run
+        summary.cpu_s = time.process_time() - self.c_run
         if self.guided is not None:
             _guidance_stats(summary)
         if error is not None and not summary.stop_reason:
