@@ -1,101 +1,105 @@
-"""Where a frame set's time goes (issue 22): the default chain under pyinstrument
-on three recorded flights, one per scene (survey profile, 12 frame sets,
-1280x960, from the flight cache as benchmarks/realtime.py renders them).
+"""Where a frame set's time goes (issue 22): the default chain under py-spy,
+every thread, on three recorded flights, one per scene (survey profile, 12
+frame sets, 1280x960, from the flight cache as benchmarks/realtime.py
+renders them).
 
-    .venv/bin/python benchmarks/profile_chain.py [--flights farmland:survey:1 ...] [--top 12]
+    .venv/bin/python benchmarks/profile_chain.py [--flights farmland:survey:1 ...] [--top 12] [--rate 200]
 
-Prints, per flight, the stage medians the runner measures, then the
-functions with the most self time in the main (processing) thread, as a
-share of the profiled replay, inclusive of the libraries they call
-(OpenCV, NumPy, SQLite are attributed to the product function that called
-them). Decoding happens in the reader thread, overlapped with processing;
-its time per frame set is measured apart (the source alone, no processing).
+Runs ``clearance onboard run --source FLIGHT --json`` under ``py-spy record
+--threads --format raw`` (samples of every Python thread; a thread waiting
+on a lock or a queue is idle and not counted). Prints, per flight, the
+runner's wall and CPU time per frame set, each thread's share of the busy
+samples (reader: PNG decoding; perception: the chain; main: judge and
+commit; pair / segment: the chain's helper threads), and the product
+functions with the most samples, each sample given to the innermost
+function of ours on its stack (OpenCV, NumPy and SQLite time goes to the
+function that called them). A sample is one thread busy for 1 / rate s,
+so on 2 cores the shares are of thread time, not of wall time.
 """
 from __future__ import annotations
 
 import argparse
+import collections
+import json
+import shutil
+import subprocess
 import sys
 import tempfile
-import time
-from collections import defaultdict
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 DEFAULT = ("farmland:survey:1", "village:survey:2", "riverhill:survey:3")
-OURS = ("clearance_engine", "onboard", "plugins", "fixtures")
+OURS = ("clearance_engine/", "onboard/", "plugins/", "fixtures/")
+# the innermost frame of a thread that waits: not work
+IDLE = ("wait (threading.py", "_wait_for_tstate_lock", "get (queue.py", "acquire", "select (", "sleep")
 
 
-def _ours(frame) -> bool:
-    path = (frame.file_path or "").replace("\\", "/")
-    return "site-packages" not in path and any(f"/{p}/" in path for p in OURS) or "/clearance_engine/" in path
+def thread_kind(name: str) -> str:
+    for kind in ("frame-reader", "perception", "pair", "segment"):
+        if kind in name:
+            return kind
+    return "main" if "MainThread" in name else "other"
 
 
-def product_self_times(root) -> dict[str, float]:
-    """Seconds per product function, each library frame's time added to the
-    nearest product function above it."""
-    out: dict[str, float] = defaultdict(float)
-
-    def walk(frame, owner: str | None):
-        if frame.is_synthetic:            # "[self]": already in its parent's total_self_time
-            return
-        if _ours(frame):
-            rel = frame.file_path.replace("\\", "/")
-            for p in OURS:
-                if f"/{p}/" in rel:
-                    rel = p + "/" + rel.split(f"/{p}/", 1)[1]
-                    break
-            owner = f"{rel}:{frame.function}"
-        if owner is not None:
-            out[owner] += frame.total_self_time
-        for child in frame.children:
-            walk(child, owner)
-
-    walk(root, None)
-    return out
+def busy_samples(raw: Path) -> tuple[collections.Counter, collections.Counter]:
+    """(samples per thread kind, samples per product function) of a py-spy
+    raw file; idle samples left out."""
+    threads, funcs = collections.Counter(), collections.Counter()
+    for line in raw.read_text(encoding="utf-8").splitlines():
+        stack, _, count = line.rpartition(" ")
+        if not stack or not count.isdigit():
+            continue
+        frames = stack.split(";")
+        if len(frames) < 2 or any(k in frames[-1] for k in IDLE):
+            continue
+        n = int(count)
+        threads[thread_kind(frames[0])] += n
+        ours = [f for f in frames[1:] if "site-packages" not in f and any(f"({p}" in f or f"/{p}" in f
+                                                                       for p in OURS)]
+        name = ours[-1] if ours else frames[-1]
+        funcs[name.split(" (")[0] + " (" + name.split(" (")[-1].split(":")[0].split("/main/")[-1] + ")"] += n
+    return threads, funcs
 
 
-def decode_s_per_frame_set(flight: Path) -> float:
-    from clearance_engine.onboard.sources import RecordedFlightSource
-    t0 = time.perf_counter()
-    n = sum(1 for _ in RecordedFlightSource(flight))
-    return (time.perf_counter() - t0) / max(1, n)
-
-
-def profile(spec: str, top: int, work: Path) -> None:
-    from pyinstrument import Profiler
-
+def profile(spec: str, top: int, rate: int, work: Path) -> None:
     from benchmarks.realtime import flight_path
-    from clearance_engine.onboard.run import run_flight
 
     scene, profile_name, seed = spec.split(":")
     flight = flight_path(scene, profile_name, int(seed))
-    run_flight(flight, work / f"warm-{scene}.db")                 # imports, model loads, caches
-    prof = Profiler(interval=0.002)
-    prof.start()
-    t0 = time.perf_counter()
-    summary = run_flight(flight, work / f"{scene}.db")
-    wall = time.perf_counter() - t0
-    session = prof.stop()
-    n = max(1, summary.judged)
-    print(f"\n## {spec}: {wall / n:.3f} s per frame set ({summary.judged} judged, {wall:.1f} s); "
-          f"decoding {decode_s_per_frame_set(flight):.3f} s per frame set in the reader thread")
-    print("stage medians: " + ", ".join(f"{k} {v['median'] * 1000:.0f} ms" for k, v in summary.stage_latency_s.items()))
-    times = product_self_times(session.root_frame())
-    total = sum(times.values()) or 1.0
-    print("\n| function | s per frame set | share |\n|---|---|---|")
-    for name, s in sorted(times.items(), key=lambda kv: -kv[1])[:top]:
-        print(f"| `{name}` | {s / n:.3f} | {s / total:.0%} |")
+    exe = Path(sys.executable).with_name("clearance")
+    spy = shutil.which("py-spy", path=str(Path(sys.executable).parent)) or shutil.which("py-spy")
+    if spy is None:
+        raise SystemExit("py-spy is not installed (pip install py-spy; it is in the dev extra)")
+    raw = work / f"{scene}.txt"
+    res = subprocess.run([spy, "record", "--threads", "--format", "raw", "--rate", str(rate), "--nonblocking",
+                          "-o", str(raw), "--", str(exe), "onboard", "run", "--source", str(flight),
+                          "--db", str(work / f"{scene}.db"), "--json"], capture_output=True, text=True)
+    if res.returncode != 0:
+        raise SystemExit(f"py-spy on {flight}: exit {res.returncode}\n{res.stderr[-2000:]}")
+    # py-spy writes its own lines around the run's: the summary is the JSON object
+    out = res.stdout
+    s = json.JSONDecoder().raw_decode(out[out.index("{"):])[0]
+    n = max(1, s["judged"])
+    threads, funcs = busy_samples(raw)
+    total = sum(threads.values()) or 1
+    print(f"\n## {spec}: {s['wall_s'] / n:.3f} s wall, {s['cpu_s'] / n:.3f} s CPU per frame set "
+          f"({s['judged']} judged; under py-spy)")
+    print("threads, share of busy samples: " + ", ".join(f"{k} {v / total:.0%}" for k, v in threads.most_common()))
+    print("\n| function | share of busy samples |\n|---|---|")
+    for name, v in funcs.most_common(top):
+        print(f"| `{name}` | {v / total:.0%} |")
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--flights", nargs="+", default=list(DEFAULT), metavar="SCENE:PROFILE:SEED")
     ap.add_argument("--top", type=int, default=12)
+    ap.add_argument("--rate", type=int, default=200, help="samples per second per thread")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="profile-") as tmp:
         for spec in args.flights:
-            profile(spec, args.top, Path(tmp))
+            profile(spec, args.top, args.rate, Path(tmp))
     return 0
 
 
