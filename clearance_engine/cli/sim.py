@@ -14,7 +14,7 @@ SCENES = ("farmland", "village", "riverhill")
 PROFILES = ("published", "survey")
 CAMERA_EFFECTS = ("none", "ordinary", "random")
 FAMILIES = ("default", "croprows-parallel", "croprows-oblique", "stubble", "bare-soil", "grass", "gravel",
-            "paving", "plain-roofs", "water-glint", "low-sun", "bright-conductors", "overcast")
+            "paving", "plain-roofs", "water-glint", "low-sun", "bright-conductors", "overcast", "orthophoto")
 
 
 @click.group("sim")
