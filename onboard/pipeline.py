@@ -151,7 +151,11 @@ class PipelineConfig:
     bands alone stop a few metres from the plumb lines, while a swung edge
     conductor reaches 5-8 m out and the table adds 4-5 m (GB 50545, 220 kV);
     16 m covers both with a margin. Not judged vertically (the plumb-line
-    cells are), so it cannot make a column safe."""
+    cells are), so it cannot make a column safe;
+    water_bank_m: a ray ending on water (segmented river) is trusted no
+    lower than the banks within this reach, and dropped where no bank is
+    seen (water_from_banks: a reflection would read deep); 0: water as any
+    ground."""
 
     line_pairs: tuple[int, ...] = (0, 1)
     ground_pair: int = 1
@@ -189,6 +193,7 @@ class PipelineConfig:
     full_search_every: int = 5
     side_band_m: float = 16.0
     side_band_every: int = 5
+    water_bank_m: float = 4.0
 
 
 # What perceive() returns: the one evidence record of a frame set
@@ -693,13 +698,20 @@ class Pipeline:
             g_rect, g_cls, g_measures = g_rect[~in_side], g_cls[~in_side], g_measures[~in_side]
         ok = np.isfinite(g_rect).all(axis=1) & (g_cls < 5)      # 255: sky / none
         rays = self.rect_to_world(k, pose, g_rect[ok]) if ok.any() else np.empty((0, 3))
+        camera = self.rect_to_world(k, pose, np.zeros((1, 3)))[0]
+        g_rect, g_cls, g_measures = g_rect[ok], g_cls[ok], g_measures[ok]
+        if cfg.water_bank_m > 0 and np.any(g_cls == RIVER_CLASS):
+            rays, kept, moved = water_from_banks(rays, g_cls, g_measures, camera, cfg.water_bank_m)
+            g_rect = g_rect.copy()
+            if moved.any():
+                g_rect[moved] = self.world_to_rect(k, pose, rays[moved])
+            rays, g_rect, g_cls, g_measures = rays[kept], g_rect[kept], g_cls[kept], g_measures[kept]
         # Every ray proves what it saw; only those off a depth edge measure a
         # height (the judge's cells, the seen-in-part evidence).
-        measures = g_measures[ok]
-        ends, end_labels = rays[measures], g_cls[ok][measures].astype(np.int64)
+        measures = g_measures
+        ends, end_labels = rays[measures], g_cls[measures].astype(np.int64)
         cells, labels, sparse = reduce_cells(ends, end_labels, cfg.ground_cell_m, cfg.ground_cell_min_points,
                                              trim=cfg.ground_cell_trim)
-        camera = self.rect_to_world(k, pose, np.zeros((1, 3)))[0]
         view = self.ground_view(k, pose, lr.shape[:2], camera)
         # A cell collects the rays whose noisy depth puts them over it; by
         # the view's edge the rays from beyond are missing, so its height leans.
@@ -708,7 +720,7 @@ class Pipeline:
             r = self.rect[k]
             stride = cfg.ground_options.get("stride_px", 1) / cfg.ground_scale
             inner[inner] = rays_on_both_sides(
-                self.world_to_rect(k, pose, cells[inner]), self._up_rect(k, pose), g_rect[ok][measures],
+                self.world_to_rect(k, pose, cells[inner]), self._up_rect(k, pose), g_rect[measures],
                 (r.focal_px, r.cx_px, r.cy_px), lr.shape[:2], cfg.ground_edge_reach_m,
                 cfg.ground_edge_sigma_m, cfg.ground_edge_imbalance, grid_px=max(1, math.ceil(stride)))
         t["ground_3d"] += time.perf_counter() - t0
@@ -883,6 +895,67 @@ class Pipeline:
                 if angle_deg > cfg.line_direction_allowance_deg + 3.0 * sigma_dir_deg:
                     keep[sel] = False
         return keep
+
+
+RIVER_CLASS = 4                       # records.GROUND_CLASSES.index("river")
+WATER_BIN_M = 1.0                     # plan bins of the bank level
+
+
+def water_from_banks(rays_world: np.ndarray, classes: np.ndarray, measures: np.ndarray, camera_world: np.ndarray,
+                     reach_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Water's surface from its banks: ``(rays, kept, moved)``.
+
+    Stereo on water matches reflections and glints as often as the surface,
+    and a reflection lies below it: its depth would read the clearance long
+    and prove free space through the water. So no water ray end is trusted
+    below the bank: the bank level at a water end is the lowest of the
+    medians of the measuring non-water ends in the 1 m plan bins within
+    ``reach_m`` (banks rise from the water's edge; the median, not the
+    lowest end, so matching noise does not pull it down). A water end below
+    it is moved up its ray to that level (the ray hits the surface there at
+    the lowest; a higher surface only shortens the clearance); one above it
+    stays. Water ends with no bank within reach are dropped (``kept``
+    False): nothing proves where that surface is, so its columns stay
+    unverified. ``moved``: the ends moved. Inputs (N, 3) world, (N,) class
+    codes, (N,) bool, (3,) world."""
+    n = len(rays_world)
+    water = np.asarray(classes) == RIVER_CLASS
+    kept, moved = np.ones(n, bool), np.zeros(n, bool)
+    out = np.array(rays_world, dtype=np.float64, copy=True)
+    if not water.any():
+        return out, kept, moved
+    bank = ~water & np.asarray(measures, bool) & np.isfinite(out).all(axis=1)
+    level = np.full(int(water.sum()), np.inf)
+    if bank.any():
+        b_ij = np.floor(out[bank, :2] / WATER_BIN_M).astype(np.int64)
+        keys, inv = np.unique(b_ij, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        z = out[bank, 2]
+        order = np.lexsort((z, inv))
+        starts = np.searchsorted(inv[order], np.arange(len(keys)))
+        counts = np.bincount(inv, minlength=len(keys))
+        med = z[order][starts + (counts - 1) // 2]                     # each bin's (lower) median
+        w_ij = np.floor(out[water, :2] / WATER_BIN_M).astype(np.int64)
+        r = int(math.ceil(reach_m / WATER_BIN_M))
+        lo = np.minimum(keys.min(axis=0), w_ij.min(axis=0)) - r
+        hi = np.maximum(keys.max(axis=0), w_ij.max(axis=0)) + r
+        if np.prod(hi - lo + 1, dtype=np.float64) <= 4e6:              # a view's footprint: a few 100 m
+            grid = np.full(tuple((hi - lo + 1).tolist()), np.inf, np.float32)
+            grid[keys[:, 0] - lo[0], keys[:, 1] - lo[1]] = med
+            disk = (np.hypot(*np.mgrid[-r:r + 1, -r:r + 1]) * WATER_BIN_M <= reach_m).astype(np.uint8)
+            low_grid = cv2.erode(grid, disk, borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
+            level = low_grid[w_ij[:, 0] - lo[0], w_ij[:, 1] - lo[1]].astype(np.float64)
+    idx = np.flatnonzero(water)
+    known = np.isfinite(level)
+    kept[idx[~known]] = False
+    low = known & (out[idx, 2] < level)
+    if low.any():
+        i = idx[low]
+        drop = camera_world[2] - out[i, 2]
+        t = np.clip((camera_world[2] - level[low]) / np.where(drop > 0, drop, np.inf), 0.0, 1.0)
+        out[i] = camera_world + t[:, None] * (out[i] - camera_world)
+        moved[i] = True
+    return out, kept, moved
 
 
 def _in_mask(points_rect: np.ndarray, calib, mask: np.ndarray | None) -> np.ndarray:

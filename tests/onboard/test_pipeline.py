@@ -589,3 +589,35 @@ def test_points_matched_together_are_split_back_by_the_pixel_they_came_from():
     assert not _in_mask(pts, calib, None).any()
     behind = np.array([[2.0, 0.0, -5.0], [np.nan, 0.0, 10.0], [-500.0, 0.0, 10.0]])
     assert not _in_mask(behind, calib, side).any()          # behind, NaN, outside the image
+
+
+def test_water_takes_its_surface_from_the_banks_or_proves_nothing():
+    """Issue 21: a reflection on water matches below the surface (clearance
+    read long, free space proved through the water). Water ends are raised
+    up their rays to the lowest bank level within reach; with no bank seen
+    they are dropped (unverified); ends above the bank level stay."""
+    from clearance_engine.onboard.pipeline import RIVER_CLASS, water_from_banks
+
+    rng = np.random.default_rng(0)
+    camera = np.array([0.0, 0.0, 40.0])
+    bank_xy = rng.uniform([-10, -10], [-4, 10], (400, 2))                   # banks west of x = -4
+    bank = np.column_stack([bank_xy, 1.0 + 0.25 * (-4 - bank_xy[:, 0]) + rng.normal(0, 0.05, 400)])
+    water_xy = rng.uniform([-4, -10], [0, 10], (300, 2))
+    water = np.column_stack([water_xy, np.full(300, -1.5)])                 # reflections, 2.5 m deep
+    water[:20, 2] = 2.0                                                     # debris above the level
+    far = np.array([[30.0, 0.0, -1.5]])                                      # water with no bank near
+    rays = np.vstack([bank, water, far])
+    cls = np.r_[np.zeros(400, int), np.full(301, RIVER_CLASS)]
+    out, kept, moved = water_from_banks(rays, cls, np.ones(len(rays), bool), camera, reach_m=4.0)
+    assert not kept[-1] and kept[:-1].all()                                 # no bank: nothing proved
+    assert np.array_equal(out[:400], bank) and not moved[:400].any()        # banks untouched
+    assert not moved[400:420].any() and np.array_equal(out[400:420], water[:20])
+    raised = out[420:700]
+    near_edge = water_xy[20:, 0] < -3.0                                      # next to the bank's foot
+    assert moved[420:700].all() and np.all(raised[:, 2] >= 0.9)
+    assert np.abs(raised[near_edge, 2] - 1.0).max() < 0.3                   # the bank's foot, about 1.0 m
+    # moved along its own ray: camera, old end and new end are collinear
+    d_old, d_new = water[20:] - camera, raised - camera
+    np.testing.assert_allclose(np.cross(d_old, d_new), 0.0, atol=1e-6)
+    none = water_from_banks(water, np.full(300, RIVER_CLASS), np.ones(300, bool), camera, 4.0)
+    assert not none[1].any()                                                # water alone: all dropped
