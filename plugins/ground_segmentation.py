@@ -10,7 +10,13 @@ Pipeline for one (H, W, 3) uint8 BGR image:
    normalised chromaticity, saturation, excess green; box means of L, a, b
    at three scales; local standard deviation of L (three scales) and of a, b;
    smoothed Sobel gradient energy (three scales) and |Laplacian| (fine
-   texture); Lab relative to the image's median colour. The image position
+   texture); Lab relative to the image's median colour; since issue 21 also
+   the context beyond the object (box means of L, a, b and the std of L at
+   three times the largest scale), structure-tensor coherence at two scales
+   (tile courses and crop rows are stripes, a crown is not) and gradient
+   energy and L std relative to the image's median (blur and noise change
+   every texture of an image alike). Weights of the first ``BASE_FEATURES``
+   still load. The image position
    is deliberately not a feature: it would not transfer between camera views;
 3. a 2-layer MLP (standardised features -> ``hidden`` ReLU units -> 5 class
    scores), trained by :mod:`clearance_engine.plugins.learned.seg_train`, on a grid
@@ -20,8 +26,10 @@ Pipeline for one (H, W, 3) uint8 BGR image:
    (soft majority vote), bilinear resize to twice the working size (8-bit
    votes), argmax, nearest-neighbour resize to (H, W).
 
-Trained on synthetic lower-camera renders and aerial-seg tiles 1-3; the
-measured mIoU (held-out seeds, held-out tile 4) is in docs/results/README.md#ground-segmentation.
+Trained on synthetic lower-camera renders (the development appearance
+families, with and without camera effects, and side passes) and aerial-seg
+tiles 1-3; the measured mIoU (held-out seeds, held-out tile 4, per family:
+benchmarks/segmentation_families.py) is in docs/results/README.md#ground-segmentation.
 
 Parameters ship in ``data/ground_seg_classical.npz`` (a few KB), plain
 arrays read with ``allow_pickle=False``. Classes: 0 other, 1 tree,
@@ -50,7 +58,14 @@ FEATURE_NAMES = (
     "L_std_s1", "L_std_s2", "a_std_s2", "b_std_s2", "L_std_s3",
     "grad_s1", "grad_s2", "grad_s3", "laplace_s1",
     "L_rel", "a_rel", "b_rel",
+    # issue 21: context beyond the object (a roof among walls and shadows, a road between fields)
+    # and oriented texture (tile courses and crop rows are stripes, a crown is not)
+    "L_mean_s4", "a_mean_s4", "b_mean_s4", "L_std_s4", "coherence_s2", "coherence_s3",
+    "grad_s2_rel", "L_std_s2_rel",
 )
+# weights of the first 28 features (before issue 21) still load: the segmenter computes what they name
+BASE_FEATURES = 28
+CONTEXT_FACTOR = 3          # the context box is this many times the largest texture scale
 NUM_CLASSES = len(GROUND_CLASSES)
 
 
@@ -72,20 +87,25 @@ def _check_image(image) -> np.ndarray:
 
 
 def feature_planes(image: np.ndarray, work_long_side: int = 320,
-                   scales_px: tuple[int, int, int] = (5, 15, 41)) -> np.ndarray:
+                   scales_px: tuple[int, int, int] = (5, 15, 41), n_features: int = len(FEATURE_NAMES)
+                   ) -> np.ndarray:
     """Per-pixel features of a BGR image at its working size, one plane each.
 
     :param image: (H, W, 3) uint8 BGR.
     :param work_long_side: int, px, long side of the working image.
     :param scales_px: (s1, s2, s3) box sizes, px at the working size.
-    :returns: (F, h, w) float32, F = len(FEATURE_NAMES), in that order; (h, w)
+    :param n_features: the first ``n_features`` of FEATURE_NAMES
+        (BASE_FEATURES or all).
+    :returns: (F, h, w) float32, F = n_features, in FEATURE_NAMES' order; (h, w)
         = :func:`working_size` reversed. Planar, so every filter and the MLP
         run over contiguous memory.
     """
     img = _check_image(image)
+    if n_features not in (BASE_FEATURES, len(FEATURE_NAMES)):
+        raise PluginError(f"n_features must be {BASE_FEATURES} or {len(FEATURE_NAMES)}, got {n_features}")
     w, h = working_size(img.shape, work_long_side)
     small = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA) if (w, h) != img.shape[1::-1] else img
-    out = np.empty((len(FEATURE_NAMES), h, w), np.float32)
+    out = np.empty((n_features, h, w), np.float32)
     # 8-bit Lab (L 0..255 for 0..100, a/b offset 128): no float table set-up, quantised
     # well below the sensor noise; scaled back to L/100, a/100, b/100
     Lu, au, bu = cv2.split(cv2.cvtColor(small, cv2.COLOR_BGR2Lab))
@@ -118,7 +138,9 @@ def feature_planes(image: np.ndarray, work_long_side: int = 320,
     std(a, s2, out[11], out[18])
     std(b, s2, out[12], out[19])
     std(L, s3, out[13], out[20])
-    grad = cv2.magnitude(cv2.Sobel(L, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(L, cv2.CV_32F, 0, 1, ksize=3))
+    gx = cv2.Sobel(L, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(L, cv2.CV_32F, 0, 1, ksize=3)
+    grad = cv2.magnitude(gx, gy)
     for j, k in enumerate((s1, s2, s3)):
         box(grad, k, out[21 + j])
     box(np.abs(cv2.Laplacian(L, cv2.CV_32F, ksize=1)), s1, out[24])
@@ -126,13 +148,31 @@ def feature_planes(image: np.ndarray, work_long_side: int = 320,
     # sensor balance keeps its place among the image's colours
     for c in range(3):
         np.subtract(out[c], np.median(out[c, ::2, ::2]), out=out[25 + c])
+    if n_features == BASE_FEATURES:
+        return out
+    s4 = CONTEXT_FACTOR * s3
+    for c in range(3):
+        box(out[c], s4, out[28 + c])
+    std(L, s4, out[28], out[31])
+    # structure-tensor coherence: 1 for stripes of one direction, 0 for isotropic texture
+    dxx, dxy = cv2.subtract(gx * gx, gy * gy), 2.0 * gx * gy       # (Jxx - Jyy, 2 Jxy) before the box
+    energy = cv2.magnitude(gx, gy, magnitude=gx)
+    cv2.multiply(energy, energy, dst=energy)                           # Jxx + Jyy
+    for j, k in enumerate((s2, s3)):
+        cv2.magnitude(box(dxx, k), box(dxy, k), magnitude=out[32 + j])
+        cv2.divide(out[32 + j], box(energy, k) + np.float32(1e-4), dst=out[32 + j])
+    # texture relative to the image's median (log ratio): blur or noise changes every texture
+    # of the image alike, a crown stays rougher than the grass around it
+    for j, src in enumerate((22, 17)):
+        ref = float(np.median(out[src, ::2, ::2])) + 1e-3
+        cv2.log(out[src] * np.float32(1.0 / ref) + np.float32(1e-3 / ref), dst=out[34 + j])
     return out
 
 
-def features(image: np.ndarray, work_long_side: int = 320, scales_px: tuple[int, int, int] = (5, 15, 41)
-             ) -> np.ndarray:
+def features(image: np.ndarray, work_long_side: int = 320, scales_px: tuple[int, int, int] = (5, 15, 41),
+             n_features: int = len(FEATURE_NAMES)) -> np.ndarray:
     """:func:`feature_planes` as (h, w, F) (a view, channels last)."""
-    return np.moveaxis(feature_planes(image, work_long_side, scales_px), 0, -1)
+    return np.moveaxis(feature_planes(image, work_long_side, scales_px, n_features), 0, -1)
 
 
 @dataclass(frozen=True)
@@ -163,7 +203,7 @@ class ClassicalParams:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(
-            path, format=np.array(FORMAT), feature_names=np.array(FEATURE_NAMES),
+            path, format=np.array(FORMAT), feature_names=np.array(FEATURE_NAMES[:self.n_features]),
             class_names=np.array(GROUND_CLASSES),
             mean=self.mean.astype(np.float32), std=self.std.astype(np.float32),
             w1=self.w1.astype(np.float32), b1=self.b1.astype(np.float32),
@@ -182,13 +222,14 @@ class ClassicalParams:
         with z:
             if "format" not in z or str(z["format"]) != FORMAT:
                 raise PluginError(f"{path}: not a {FORMAT} weights file")
-            if tuple(str(n) for n in z["feature_names"]) != FEATURE_NAMES:
+            names = tuple(str(n) for n in z["feature_names"])
+            if names not in (FEATURE_NAMES, FEATURE_NAMES[:BASE_FEATURES]):
                 raise PluginError(f"{path}: weights were trained on other features")
             p = cls(*(z[k].astype(np.float32) for k in ("mean", "std", "w1", "b1", "w2", "b2")),
                     work_long_side=int(z["work_long_side"]),
                     scales_px=tuple(int(v) for v in z["scales_px"]), smooth_px=int(z["smooth_px"]),
                     mlp_stride=int(z["mlp_stride"]) if "mlp_stride" in z else 1)
-        F = len(FEATURE_NAMES)
+        F = len(names)
         if p.mean.shape != (F,) or p.std.shape != (F,) or p.w1.shape[0] != F \
                 or p.w2.shape != (p.w1.shape[1], NUM_CLASSES) or p.b1.shape != (p.w1.shape[1],) \
                 or p.b2.shape != (NUM_CLASSES,):
@@ -196,6 +237,11 @@ class ClassicalParams:
         if min(p.work_long_side, p.smooth_px, p.mlp_stride, *p.scales_px) < 1 or len(p.scales_px) != 3:
             raise PluginError(f"{path}: bad work_long_side / scales_px / smooth_px / mlp_stride")
         return p
+
+    @property
+    def n_features(self) -> int:
+        """How many of FEATURE_NAMES the weights read (the first ones)."""
+        return int(self.w1.shape[0])
 
     @property
     def n_weights(self) -> int:
@@ -286,7 +332,7 @@ class ClassicalGroundSegmenter:
         """(K, h', w') float32 smoothed class probabilities on the MLP grid
         (blocks of ``mlp_stride`` x ``mlp_stride`` working pixels)."""
         p = self.params
-        feat = feature_planes(image, p.work_long_side, p.scales_px)
+        feat = feature_planes(image, p.work_long_side, p.scales_px, p.n_features)
         if p.mlp_stride > 1:
             feat = _pool(feat, p.mlp_stride)
         F, h, w = feat.shape

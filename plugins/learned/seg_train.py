@@ -1,11 +1,12 @@
 """Training of the shipped ``classical`` ground segmentation weights.
 
-Run (a few minutes on one CPU core, most of it rendering; deterministic
-for a given ``--seed``; ``OMP_NUM_THREADS=1`` keeps numpy's BLAS from
+Run (about 13 minutes on two CPU cores, most of it rendering 1536 views;
+deterministic for a given ``--seed`` within a process, to float rounding
+across processes; ``OMP_NUM_THREADS=1`` keeps numpy's BLAS from
 oversubscribing a small machine)::
 
     OMP_NUM_THREADS=1 .venv/bin/python -m clearance_engine.plugins.learned.seg_train \\
-        --out plugins/data/ground_seg_classical.npz --cache /tmp/segcache
+        --out plugins/data/ground_seg_classical.npz --cache /tmp/segcache --workers 2
 
 and the measurement on the hold-outs (synthetic world seeds ``TEST_SEEDS``,
 full-size 1280x960 cam2 frames of the flights as ``sim`` plans them; aerial-seg
@@ -20,7 +21,13 @@ Data (nothing is read from the measurement hold-outs):
   three scenes, both flight profiles, world seeds ``TRAIN_SEEDS`` (the
   measurement uses other seeds), key frames spread 12 m apart so the views
   cover the scene's objects, rendered at half size (640x480) and noised as
-  a flight's images are;
+  a flight's images are; each view also with camera effects drawn for it
+  (fixtures/effects.py);
+- families: the same worlds in every other development appearance family
+  (``DEV_FAMILIES``; the held-back ones are refused), two variants each;
+- side: side passes (fixtures/side_scene.py) of ``SIDE_TRAIN_SEEDS`` in
+  every development family (benchmarks/side_pass.py flies seeds 0-5, the
+  family benchmark measures ``SIDE_TEST_SEEDS``);
 - real: ../shared/data/aerial-seg tiles ``--aerial-tiles`` (default
   tile1-3; tile4 is held out for the measurement), colours mapped as in
   :mod:`clearance_engine.plugins.evaluation.segmentation`.
@@ -32,19 +39,24 @@ class-balanced per image, then a
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from clearance_engine.errors import PluginError
 from clearance_engine.evaluation.metrics_segmentation import IGNORE_INDEX
 
 from ..evaluation import segmentation as seg_eval
 from ..ground_segmentation import (
+    BASE_FEATURES,
     DEFAULT_WEIGHTS,
+    FEATURE_NAMES,
     NUM_CLASSES,
     ClassicalGroundSegmenter,
     ClassicalParams,
@@ -64,24 +76,139 @@ SHARED_AERIAL = REPO.parent / "shared" / "data" / "aerial-seg"
 # synthetic renders
 # --------------------------------------------------------------------------
 
-def render_lower(scene: str, seed: int, profile: str, keyframes: int, spacing_m: float, scale: float,
-                 camera: int = 2, noise_seed: int = 0) -> list[seg_eval.Sample]:
-    """Noised renders of one lower camera along a flight plan, with their class maps."""
+DEV_FAMILIES = ("default", "croprows-parallel", "croprows-oblique", "stubble", "bare-soil", "grass",
+                "plain-roofs", "low-sun", "bright-conductors")
+# never rendered for training nor looked at here (docs/results/README.md, "Appearance families")
+HELD_BACK_FAMILIES = ("gravel", "water-glint", "overcast", "paving")
+# side passes (fixtures/side_scene.py): benchmarks/side_pass.py flies seeds 0-5, so train and
+# measure on others
+SIDE_TRAIN_SEEDS = (6, 7, 8, 9)
+SIDE_TEST_SEEDS = (10, 11)
+SIDE_OBJECTS = ("building", "tall_tree")
+EFFECT_MODES = ("none", "random")
+
+
+@dataclass
+class View:
+    """One rendered lower-camera view: ``images`` per camera-effects mode
+    (``none``: the renderer's noise only; ``random``: fixtures.effects drawn
+    per view), the class map, and the roof pixels of the building class (the
+    top surface, not the walls)."""
+
+    name: str
+    images: dict
+    classes: np.ndarray
+    roof: np.ndarray
+
+
+def family_world(world, family: str, seed: int):
+    """``world`` in the appearance ``family`` (development families only)."""
+    from clearance_engine.fixtures.families import appearance_for
+
+    if family in HELD_BACK_FAMILIES:
+        raise PluginError(f"family {family!r} is held back: never rendered for training or tuning")
+    if family == "default":
+        return world
+    ap = appearance_for(family, seed)
+    return dataclasses.replace(world, appearance=ap, sun_world=ap.sun_world(world.azimuth_rad, world.sun_world))
+
+
+def render_views(world, spec, profile: str, seed: int, keyframes: int, spacing_m: float, scale: float, *,
+                 name: str, camera: int = 2, effects=("none",), noise_seed: int = 0) -> list[View]:
+    """Views of one lower camera along a flight plan of ``world`` with rig ``spec``."""
+    from clearance_engine.fixtures import effects as fx
     from clearance_engine.fixtures import render as rnd
     from clearance_engine.fixtures import sim
-    from clearance_engine.fixtures.world import build_world
 
-    world = build_world(scene, seed)
-    rig = sim.build_rig(sim.rig_spec(profile), scale, seed)
+    rig = sim.build_rig(spec, scale, seed)
     kfs = sim.plan_flight(world, profile, keyframes, 1, spacing_m=spacing_m, seed=seed)
     cam = rig.cameras[camera]
     out = []
     for kf in kfs:
         g = world.pose_to_geodetic(kf.position_world, kf.R_world_body)
-        r = rnd.render(world, rnd.view_for(world, cam, *g))
-        img = rnd.finish(r.image, np.random.default_rng([noise_seed, seed, kf.index, camera]))
-        out.append((f"{scene}-s{seed}-{profile}-k{kf.index}", img, r.classes.copy()))
+        view = rnd.view_for(world, cam, *g)
+        r = rnd.render(world, view)
+        images = {}
+        for mode in effects:
+            rng = np.random.default_rng([noise_seed, seed, kf.index, camera])
+            if mode == "none":
+                images[mode] = rnd.finish(r.image, rng)
+            elif mode == "random":
+                eff = fx.sample_effects(np.random.default_rng([noise_seed, seed, 29, kf.index, camera]),
+                                        focal_px=cam.intrinsics[0] / scale)
+                images[mode] = fx.apply_effects(r.image, fx.scaled(eff, scale), rng)
+            else:
+                raise PluginError(f"camera effects mode {mode!r}: one of {EFFECT_MODES}")
+        # roof pixels: building pixels whose 3D point is the top surface there
+        dirs = rnd.pixel_rays(view) @ view.R_world_cam.T
+        bld = r.classes == 2
+        p = view.C_world + np.where(np.isfinite(r.depth), r.depth, 0.0)[..., None] * dirs
+        roof = np.zeros_like(bld)
+        if bld.any():
+            top = world.surface(p[bld, 0], p[bld, 1])[0]
+            roof[bld] = np.abs(p[bld, 2] - top) < 0.25
+        out.append(View(f"{name}-k{kf.index}", images, r.classes.copy(), roof))
     return out
+
+
+def lower_views(scene: str, seed: int, profile: str, keyframes: int, spacing_m: float, scale: float, *,
+                family: str = "default", effects=("none",), camera: int = 2, noise_seed: int = 0,
+                appearance_seed: int | None = None) -> list[View]:
+    """Views of the lower camera of a ``scene`` flight in ``profile``, appearance ``family``
+    (its variant of ``appearance_seed``, default the world's ``seed``)."""
+    from clearance_engine.fixtures import sim
+    from clearance_engine.fixtures.world import build_world
+
+    aseed = seed if appearance_seed is None else appearance_seed
+    world = family_world(build_world(scene, seed), family, aseed)
+    tag = ("" if family == "default" else f"-{family}") + ("" if aseed == seed else f"-a{aseed}")
+    return render_views(world, sim.rig_spec(profile), profile, seed, keyframes, spacing_m, scale,
+                        name=f"{scene}-s{seed}-{profile}{tag}", camera=camera, effects=effects,
+                        noise_seed=noise_seed)
+
+
+def side_views(seed: int, obj: str, keyframes: int, spacing_m: float, scale: float, *, family: str = "default",
+               effects=("none",), camera: int = 2) -> list[View]:
+    """Views of the lower camera of a rendered side pass (survey rig, lower pair at
+    SIDE_PASS_LOWER_PITCH_DEG, ``obj`` beside the far circuit), appearance ``family``."""
+    from clearance_engine.fixtures import sim
+    from clearance_engine.fixtures.side_scene import SIDE_PASS_LOWER_PITCH_DEG, side_pass_world
+
+    world = family_world(side_pass_world(seed, obj), family, seed)
+    spec = sim.rig_spec("survey", lower_pitch_deg=SIDE_PASS_LOWER_PITCH_DEG)
+    tag = "" if family == "default" else f"-{family}"
+    return render_views(world, spec, "survey", seed, keyframes, spacing_m, scale, name=f"side-{obj}-s{seed}{tag}",
+                        camera=camera, effects=effects)
+
+
+def cached_views(cache: Path | None, key: str, make) -> list[View]:
+    """``make()``'s views, kept as ``cache``/``key``.npz (both effect modes) when ``cache`` is given."""
+    path = cache / f"{key}.npz" if cache else None
+    if path is not None and path.is_file():
+        with np.load(path, allow_pickle=False) as z:
+            return [View(str(n), {m: z[f"img{i}_{m}"] for m in EFFECT_MODES if f"img{i}_{m}" in z},
+                         z[f"cls{i}"], z[f"roof{i}"]) for i, n in enumerate(z["names"])]
+    views = make()
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {"names": np.array([v.name for v in views])}
+        for i, v in enumerate(views):
+            arrays.update({f"img{i}_{m}": img for m, img in v.images.items()})
+            arrays[f"cls{i}"], arrays[f"roof{i}"] = v.classes, v.roof
+        np.savez(path, **arrays)
+    return views
+
+
+def samples_of(views: list[View], mode: str = "none") -> list[seg_eval.Sample]:
+    """(name, image, classes) samples of ``views`` in camera-effects ``mode``."""
+    return [(f"{v.name}{'' if mode == 'none' else '-' + mode}", v.images[mode], v.classes) for v in views]
+
+
+def render_lower(scene: str, seed: int, profile: str, keyframes: int, spacing_m: float, scale: float,
+                 camera: int = 2, noise_seed: int = 0) -> list[seg_eval.Sample]:
+    """Noised renders of one lower camera along a flight plan, with their class maps."""
+    return samples_of(lower_views(scene, seed, profile, keyframes, spacing_m, scale, camera=camera,
+                                  noise_seed=noise_seed))
 
 
 def synthetic_set(seeds, keyframes: int, spacing_m: float, scale: float, cache_dir: Path | None = None,
@@ -112,18 +239,80 @@ def synthetic_set(seeds, keyframes: int, spacing_m: float, scale: float, cache_d
     return out
 
 
+def _views_job(job):
+    cache, key, make = job
+    return cached_views(cache, key, make)
+
+
+def training_views(seeds, side_seeds, families, keyframes: int, spacing_m: float, family_keyframes: int,
+                   scale: float, effects=EFFECT_MODES, cache_dir: Path | None = None, workers: int = 1,
+                   variants: int = 1, scenes=None, log=print) -> dict[str, list[seg_eval.Sample]]:
+    """The synthetic training domains, every view in each camera-effects mode of ``effects``:
+
+    - ``synthetic``: the default look, ``scenes`` (default all) x both profiles x ``seeds``,
+      ``keyframes`` key frames ``spacing_m`` apart;
+    - ``families``: each other family of ``families``, the same worlds,
+      ``family_keyframes`` key frames, ``variants`` variants of the family
+      each (appearance seeds: the world's, then its + 100, + 200, ...);
+    - ``side``: side passes of ``side_seeds`` (each object of SIDE_OBJECTS) in
+      every family of ``families``, ``family_keyframes`` key frames 4 m apart
+      (farmland worlds: only when ``scenes`` has farmland).
+    """
+    from concurrent.futures import ProcessPoolExecutor
+    from functools import partial
+
+    from clearance_engine.fixtures.sim import PROFILES
+    from clearance_engine.fixtures.world import SCENES
+
+    bad = sorted(set(families) - set(DEV_FAMILIES))
+    if bad:
+        raise PluginError(f"families {bad}: only development families {DEV_FAMILIES} may be trained on")
+    jobs = {"synthetic": [], "families": [], "side": []}
+    tag = "".join(m[0] for m in effects)
+    scenes = SCENES if scenes is None else tuple(scenes)
+    for scene in scenes:
+        for seed in seeds:
+            for prof in PROFILES:
+                for fam in families:
+                    kf, dom, nv = (keyframes, "synthetic", 1) if fam == "default" else \
+                        (family_keyframes, "families", variants)
+                    for v in range(nv):
+                        aseed = seed + 100 * v
+                        key = f"{fam}-{scene}-s{seed}-{prof}-k{kf}-d{spacing_m:g}-x{scale:g}-{tag}" + \
+                            (f"-a{aseed}" if v else "")
+                        jobs[dom].append((cache_dir, key, partial(
+                            lower_views, scene, seed, prof, kf, spacing_m, scale, family=fam,
+                            effects=tuple(effects), appearance_seed=aseed)))
+    for seed in side_seeds if "farmland" in scenes else ():
+        for obj in SIDE_OBJECTS:
+            for fam in families:
+                key = f"side-{fam}-{obj}-s{seed}-k{family_keyframes}-x{scale:g}-{tag}"
+                jobs["side"].append((cache_dir, key, partial(side_views, seed, obj, family_keyframes, 4.0, scale,
+                                                             family=fam, effects=tuple(effects))))
+    out = {}
+    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+        for dom, js in jobs.items():
+            if not js:
+                continue
+            t = time.perf_counter()
+            views = [v for vs in (pool.map(_views_job, js) if workers > 1 else map(_views_job, js)) for v in vs]
+            out[dom] = [smp for m in effects for smp in samples_of(views, m)]
+            log(f"{dom}: {len(views)} views x {len(effects)} effect modes in {time.perf_counter() - t:.0f} s")
+    return out
+
+
 # --------------------------------------------------------------------------
 # pixel sampling and the MLP fit
 # --------------------------------------------------------------------------
 
 def sample_pixels(samples, work_long_side: int, scales_px, per_class: int, rng: np.random.Generator,
-                  mlp_stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+                  mlp_stride: int = 1, n_features: int = len(FEATURE_NAMES)) -> tuple[np.ndarray, np.ndarray]:
     """Class-balanced (N, F) features and (N,) labels: up to ``per_class``
     cells of every class present in each image, on the MLP grid the
     segmenter scores (the working image pooled by ``mlp_stride``)."""
     xs, ys = [], []
     for _, img, truth in samples:
-        planes = feature_planes(img, work_long_side, scales_px)
+        planes = feature_planes(img, work_long_side, scales_px, n_features)
         if mlp_stride > 1:
             planes = _pool(planes, mlp_stride)
         feat = np.moveaxis(planes, 0, -1)
@@ -197,15 +386,19 @@ def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int = 32, epochs: int = 40, ba
 
 
 def train(samples_by_domain: dict[str, list], work_long_side: int = 320, scales_px=(5, 15, 41), hidden: int = 32,
-          per_class: int = 600, epochs: int = 40, smooth_px: int = 3, mlp_stride: int = 2, seed: int = 0,
-          log=print
+          per_class: int | dict[str, int] = 600, epochs: int = 40, smooth_px: int = 3, mlp_stride: int = 2,
+          seed: int = 0, n_features: int = len(FEATURE_NAMES), log=print
           ) -> ClassicalParams:
     """Fit weights on several domains; each domain weighs the same in the loss.
-    Features are sampled on the grid the segmenter scores (``mlp_stride``)."""
+    Features are sampled on the grid the segmenter scores (``mlp_stride``);
+    ``per_class``: cells per class and image, or per domain name (600 for a
+    domain not named); ``n_features``: the first of FEATURE_NAMES to use
+    (BASE_FEATURES: the features before issue 21)."""
     rng = np.random.default_rng(seed)
     xs, ys, ws = [], [], []
     for name, samples in samples_by_domain.items():
-        x, y = sample_pixels(samples, work_long_side, scales_px, per_class, rng, mlp_stride)
+        k = per_class.get(name, 600) if isinstance(per_class, dict) else per_class
+        x, y = sample_pixels(samples, work_long_side, scales_px, k, rng, mlp_stride, n_features)
         log(f"{name}: {len(samples)} images, {len(y)} pixels, per class {np.bincount(y, minlength=NUM_CLASSES)}")
         xs.append(x)
         ys.append(y)
@@ -243,6 +436,10 @@ def measure_main(argv) -> int:
     return 0
 
 
+def _ints(text: str) -> list[int]:
+    return [int(v) for v in text.split(",") if v]
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["measure"]:
@@ -252,36 +449,64 @@ def main(argv=None) -> int:
     ap.add_argument("--aerial", type=Path, default=SHARED_AERIAL)
     ap.add_argument("--aerial-tiles", default=",".join(AERIAL_TRAIN_TILES))
     ap.add_argument("--train-seeds", default=",".join(map(str, TRAIN_SEEDS)))
+    ap.add_argument("--side-seeds", default=",".join(map(str, SIDE_TRAIN_SEEDS)),
+                    help="Side-pass world seeds ('' for none).")
+    ap.add_argument("--families", default=",".join(DEV_FAMILIES),
+                    help="Development appearance families to render ('default': the old training set).")
+    ap.add_argument("--effects", default=",".join(EFFECT_MODES),
+                    help="Camera-effects modes of every view: none, random (fixtures.effects, drawn per view).")
     ap.add_argument("--keyframes", type=int, default=7)
+    ap.add_argument("--variants", type=int, default=2, help="Variants of each other family per world.")
+    ap.add_argument("--family-keyframes", type=int, default=3, help="Key frames per world of the other families "
+                    "and per side pass.")
     ap.add_argument("--spacing-m", type=float, default=12.0)
     ap.add_argument("--scale", type=float, default=0.5)
     ap.add_argument("--cache", type=Path, default=None, help="Folder to cache the renders in.")
+    ap.add_argument("--workers", type=int, default=1, help="Render processes.")
     ap.add_argument("--hidden", type=int, default=32)
     ap.add_argument("--per-class", type=int, default=600)
+    ap.add_argument("--family-per-class", type=int, default=200, help="Cells per class and image in the "
+                    "families and side domains (more images each).")
     ap.add_argument("--epochs", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--base-features", action="store_true", help="Only the features before issue 21.")
     ap.add_argument("--no-synthetic", action="store_true")
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
     t0 = time.perf_counter()
-    seeds = [int(s) for s in args.train_seeds.split(",") if s]
+    seeds, side_seeds = _ints(args.train_seeds), _ints(args.side_seeds)
     tiles = [t for t in args.aerial_tiles.split(",") if t]
-    # the measurement's hold-outs never go into training
-    if set(seeds) & set(TEST_SEEDS) or set(tiles) & set(AERIAL_TEST_TILES):
-        ap.error(f"seeds {TEST_SEEDS} and tiles {AERIAL_TEST_TILES} are held out for the measurement")
+    families = [f for f in args.families.split(",") if f]
+    effects = [m for m in args.effects.split(",") if m]
+    # the measurement's hold-outs never go into training (side_pass.py flies side seeds 0-5)
+    if set(seeds) & set(TEST_SEEDS) or set(tiles) & set(AERIAL_TEST_TILES) \
+            or set(side_seeds) & {*SIDE_TEST_SEEDS, *range(6)} \
+            or {s + 100 * v for s in seeds for v in range(args.variants)} & set(TEST_SEEDS):
+        ap.error(f"seeds {TEST_SEEDS}, side seeds {(*range(6), *SIDE_TEST_SEEDS)} and tiles {AERIAL_TEST_TILES} "
+                 "are held out for the measurement")
+    if set(families) - set(DEV_FAMILIES) or set(effects) - set(EFFECT_MODES) or not effects:
+        ap.error(f"--families: some of {', '.join(DEV_FAMILIES)}; --effects: some of {', '.join(EFFECT_MODES)}")
     domains = {}
     if not args.no_synthetic:
-        domains["synthetic"] = synthetic_set(seeds, args.keyframes, args.spacing_m, args.scale, args.cache)
+        domains = training_views(seeds, side_seeds, families, args.keyframes, args.spacing_m, args.family_keyframes,
+                                 args.scale, effects, args.cache, args.workers, args.variants)
     if tiles:
         domains["aerial-seg"] = list(seg_eval.iter_aerial(args.aerial, tiles))
-    params = train(domains, hidden=args.hidden, per_class=args.per_class, epochs=args.epochs, seed=args.seed)
+    t_fit = time.perf_counter()
+    params = train(domains, hidden=args.hidden, epochs=args.epochs, seed=args.seed,
+                   n_features=BASE_FEATURES if args.base_features else len(FEATURE_NAMES),
+                   per_class={"families": args.family_per_class, "side": args.family_per_class,
+                              "synthetic": args.per_class, "aerial-seg": args.per_class})
     note = (f"synthetic seeds {args.train_seeds if not args.no_synthetic else '-'} (cam2, all scenes, both profiles, "
-            f"{args.keyframes} key frames {args.spacing_m:g} m apart, scale {args.scale:g}); aerial-seg {','.join(tiles) or '-'}; "
-            f"hidden {args.hidden}, per_class {args.per_class}, epochs {args.epochs}, seed {args.seed}")
+            f"{args.keyframes} key frames {args.spacing_m:g} m apart, scale {args.scale:g}); "
+            f"families {','.join(families)} ({args.family_keyframes} key frames, {args.variants} variants); side-pass seeds "
+            f"{args.side_seeds or '-'}; camera effects {','.join(effects)}; aerial-seg {','.join(tiles) or '-'}; "
+            f"hidden {args.hidden}, per_class {args.per_class} / {args.family_per_class}, epochs {args.epochs}, "
+            f"seed {args.seed}, features {params.n_features}")
     params.save(args.out, training=note, command=" ".join(["seg_train", *argv]))
     digest = hashlib.sha256(args.out.read_bytes()).hexdigest()[:12]
     print(f"wrote {args.out} ({args.out.stat().st_size} bytes, {params.n_weights} weights, sha256 {digest}) "
-          f"in {time.perf_counter() - t0:.0f} s")
+          f"in {time.perf_counter() - t0:.0f} s (fit {time.perf_counter() - t_fit:.0f} s)")
     return 0
 
 

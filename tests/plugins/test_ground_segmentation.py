@@ -125,7 +125,7 @@ def test_accuracy_on_held_out_synthetic_frames(seg, synthetic_holdout):
     s = score((t, seg.segment(img)) for _, img, t in synthetic_holdout)
     present = np.isfinite(s.iou)
     assert present[[0, 1, 2, 3, 4]].all()           # all five classes are in these views
-    assert s.miou > 0.85, s.as_dict()          # measured 0.97 (docs/results/README.md#ground-segmentation: 0.91 on 24 frames)
+    assert s.miou > 0.85, s.as_dict()          # measured 0.98 (docs/results/README.md#ground-segmentation: 0.98 on 24 frames)
     assert s.iou[0] > 0.9 and s.iou[4] > 0.85        # other, river
 
 
@@ -138,12 +138,25 @@ def test_accuracy_on_held_out_aerial_tile(seg, aerial_holdout):
 
 def test_training_is_deterministic_and_learns(synthetic_holdout):
     data = {"synthetic": synthetic_holdout[:2]}
-    p1 = seg_train.train(data, hidden=8, per_class=150, epochs=80, seed=3, log=lambda *_: None)
-    p2 = seg_train.train(data, hidden=8, per_class=150, epochs=80, seed=3, log=lambda *_: None)
+    # 900 cells are one Adam step an epoch: 36 features need 200 of them (80 underfit: 0.45-0.86)
+    p1 = seg_train.train(data, hidden=8, per_class=150, epochs=200, seed=3, log=lambda *_: None)
+    p2 = seg_train.train(data, hidden=8, per_class=150, epochs=200, seed=3, log=lambda *_: None)
     np.testing.assert_array_equal(p1.w1, p2.w1)
     np.testing.assert_array_equal(p1.w2, p2.w2)
     s = score((t, gs.ClassicalGroundSegmenter(p1).segment(img)) for _, img, t in synthetic_holdout[:2])
     assert s.accuracy > 0.7
+    assert p1.n_features == len(gs.FEATURE_NAMES)
+
+
+def test_weights_of_the_base_features_still_load_and_run(tmp_path, synthetic_holdout):
+    # weights trained before issue 21 name the first 28 features only; the segmenter computes those
+    p = seg_train.train({"synthetic": synthetic_holdout[:1]}, hidden=4, per_class=50, epochs=5, seed=1,
+                        n_features=gs.BASE_FEATURES, log=lambda *_: None)
+    p.save(tmp_path / "base.npz")
+    q = gs.ClassicalParams.load(tmp_path / "base.npz")
+    assert q.n_features == gs.BASE_FEATURES and q.w1.shape[0] == gs.BASE_FEATURES
+    _, img, _ = synthetic_holdout[0]
+    assert gs.ClassicalGroundSegmenter(q).segment(img).shape == img.shape[:2]
 
 
 def test_aerial_colours_map_to_our_classes(shared_data):
@@ -214,3 +227,66 @@ def test_eval_reads_a_single_aerial_tile_and_a_flight_folder(shared_data, tmp_pa
     assert seg_eval.dataset_kind(fl) == "flight"
     (got,) = list(seg_eval.iter_dataset(fl))
     assert got[0] == "cam2/100" and (got[2] == truth).all()
+
+
+# --------------------------------------------------------------------------
+# appearance families (issue 21): held-out seeds only (seg_train.TEST_SEEDS, SIDE_TEST_SEEDS)
+# --------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def roof_views():
+    # a grey gable roof of a side pass and the village's plain flat roofs (plain-roofs), and the
+    # default tiled gable roof of a side pass; half size, as the training renders
+    return (seg_train.side_views(10, "building", 1, 4.0, 0.5, family="plain-roofs")
+            + seg_train.lower_views("village", 10, "survey", 1, 4.0, 0.5, family="plain-roofs")
+            + seg_train.side_views(11, "building", 1, 4.0, 0.5))
+
+
+def test_plain_and_tiled_roofs_are_building_not_road_or_tree(seg, roof_views):
+    # the weights before issue 21 read 95 % of these plain roofs as road; now 3 % and 21 %
+    for v in roof_views:
+        assert v.roof.sum() > 5000, v.name
+        pred = seg.segment(v.images["none"])[v.roof]
+        assert (pred == 3).mean() < 0.3, (v.name, (pred == 3).mean())
+        assert (pred == 1).mean() < 0.05, (v.name, (pred == 1).mean())
+        assert (pred == 2).mean() > 0.7, (v.name, (pred == 2).mean())
+
+
+def test_crop_rows_are_not_trees(seg):
+    # oblique crop rows under the published rig: no tree in view (the weights before issue 21: 28 % tree)
+    (v,) = seg_train.lower_views("riverhill", 11, "published", 1, 4.0, 0.5, family="croprows-oblique",
+                                 effects=("none", "random"))
+    assert not (v.classes == 1).any()
+    for mode, img in v.images.items():
+        pred = seg.segment(img)[v.classes == 0]
+        assert (pred == 1).mean() < 0.05, (mode, (pred == 1).mean())
+
+
+def test_held_back_families_are_never_rendered_for_training():
+    from clearance_engine.fixtures.world import build_world
+
+    world = build_world("farmland", 1)
+    for fam in seg_train.HELD_BACK_FAMILIES:
+        with pytest.raises(PluginError, match="held back"):
+            seg_train.family_world(world, fam, 1)
+    with pytest.raises(PluginError, match="development families"):
+        seg_train.training_views([1], [], ["gravel"], 1, 12.0, 1, 0.25)
+    assert seg_train.family_world(world, "grass", 1).appearance.family == "grass"
+
+
+def test_coherence_and_relative_texture_features():
+    i = {n: k for k, n in enumerate(gs.FEATURE_NAMES)}
+    yy, xx = np.mgrid[0:240, 0:320]
+    stripes = (128 + 60 * np.sin(xx * 0.8 + yy * 0.3)).astype(np.uint8)
+    noise = cv2.GaussianBlur(np.random.default_rng(0).uniform(0, 255, (240, 320)).astype(np.float32), (0, 0), 1.2)
+    f_s = gs.feature_planes(np.dstack([stripes] * 3), 320)
+    f_n = gs.feature_planes(np.dstack([np.clip(noise, 0, 255).astype(np.uint8)] * 3), 320)
+    c = slice(40, 200), slice(60, 260)
+    assert np.median(f_s[i["coherence_s2"]][c]) > 0.9           # stripes of one direction
+    assert np.median(f_n[i["coherence_s2"]][c]) < 0.3           # isotropic texture
+    # a texture relative to the image's own median: about 0 on a uniformly textured image
+    assert abs(np.median(f_n[i["grad_s2_rel"]][c])) < 0.1
+    # weights of the features before issue 21 still load and run
+    assert gs.feature_planes(np.dstack([stripes] * 3), 320, n_features=gs.BASE_FEATURES).shape[0] == 28
+    with pytest.raises(PluginError, match="n_features"):
+        gs.feature_planes(np.dstack([stripes] * 3), 320, n_features=30)
