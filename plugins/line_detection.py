@@ -31,6 +31,16 @@ Built for what a conductor looks like in a UAV photo, not for edges:
    merged; the ridge pixels along a merged line (same direction, within the
    offset) are fitted with a quadratic across it (a sagging span). Its width
    is the half-maximum width of its median cross profile.
+   **Following.** Blur, JPEG and noise halve a thin conductor's ridge
+   response, so over texture its ridge pixels (above ``contrast``) break up
+   and the Hough extent is a fragment. A thin line (median ridge scale at
+   most ``grow_max_sigma_px``: wide crop rows are not followed) is followed
+   on the dense response along its curve, continued straight: a step
+   counts where the response within 1 px exceeds ``grow_snr`` x the mean
+   response of its flanks (4-8 px off: the local texture level) and
+   ``GROW_FLOOR``; the line grows over such steps while half of a window
+   supports it, bridging ``max_gap``, and is refitted (a second pass along
+   the refitted curve where the first grew and did not reach the border).
 6. **Clutter rejection.** Confidence = min(L, 1) with L = supported length /
    (``full_length`` x diagonal) (conductors cross much of the frame, clutter
    is short) x ``1 - exp(-(median response / contrast_ref) sqrt(L))`` (the
@@ -38,8 +48,13 @@ Built for what a conductor looks like in a UAV photo, not for edges:
    A sqrt(L): faint short texture ridges score low, a faint conductor that
    crosses the whole frame, as against the ground in the lower pair, does
    not) x a Gaussian in the angle to the dominant direction of the long
-   lines (``parallel_deg``: conductors run nearly parallel). A weaker line
-   parallel to a stronger one inside its band is dropped (the same
+   lines (``parallel_deg``: conductors run nearly parallel). The contrast
+   term takes the larger of A / ``contrast_ref`` (fixed gray levels) and,
+   for a followed line, its response over its flanks' level (+
+   ``SNR_FLOOR``) / ``snr_ref``: a faint conductor on plain ground is sure,
+   the same ridge inside texture as strong as itself is not. A weaker line
+   parallel to a stronger one inside its band over most
+   (``DUPLICATE_OVERLAP_PCT``) of their overlap is dropped (the same
    conductor seen twice; a 2-conductor bundle seen nearly end-on, a few px
    apart, comes out as one line at the bundle centre).
 7. **Output.** Each line is drawn as a band of its measured width valued by
@@ -67,6 +82,18 @@ frames, where without it full-length conductors scored 0.46-0.47, under
 -0.013 / -0.010 on the even / odd halves of PLDU and 0.000 / 0.000 on PLDM;
 contrast_ref 10 / 16 / 24 re-checked with it on PLDU's even half (0.740 /
 0.761 / 0.761), 16 kept.
+Following and the texture-relative contrast (session 16) were chosen on the
+development families' frames of benchmarks/detection_families.py (survey,
+``--effects random``; recall pooled over the 9 families, precision 1.000
+throughout): grow_snr 4 / 3 / 2 / 1.5 -> 0.866 / 0.882 / 0.897 / 0.905
+(2 kept: a line that grows over steps near the texture level can run past
+a conductor's end, which these frames, crossed end to end, do not test);
+grow_max_sigma_px 1.0 / 1.6: 0.778 / 0.832 (with crop rows followed too,
+croprows-parallel's precision fell to 0.66); snr_ref 0 / 12 / 8 / 5 / 3:
+0.832 / 0.844 / 0.868 / 0.882 / 0.882 (5 kept). PLD-UAV only checked it
+(ODS-F PLDU / PLDM 0.781 / 0.974 before, 0.792 / 0.982 after); with the
+median-offset duplicate rule, followed lines took PLDM to 0.972 (two
+converging conductors taken for one), hence the 80 % rule.
 """
 from __future__ import annotations
 
@@ -124,6 +151,13 @@ class ClassicalParams:
                      relative (Weber) contrast: under-exposure or a low sun
                      scales every contrast down alike. 0 disables.
     max_gain:        the most a dark image is brightened.
+    grow_snr:        a followed step's response over its flanks' level
+                     (module docstring, "Following"); 0 disables following.
+    grow_max_sigma_px: lines whose median ridge scale is above this are
+                     not followed (crop rows and other wide stripes).
+    snr_ref:         a followed line's response over its flanks' level at
+                     which its contrast term is 1 - 1/e (with the length
+                     term); 0: the fixed contrast_ref alone.
     """
 
     work_diag_px: float = 800.0
@@ -146,6 +180,9 @@ class ClassicalParams:
     length_evidence: float = 1.0
     reference_gray: float = 70.0
     max_gain: float = 4.0
+    grow_snr: float = 2.0
+    grow_max_sigma_px: float = 1.6
+    snr_ref: float = 5.0
 
 
 
@@ -258,7 +295,8 @@ class _Ridge:
     def at(self, ys: np.ndarray, xs: np.ndarray):
         """``(hxx, hxy, hyy, sigma)`` at pixels (ys, xs) of the scale that
         responds most there, (N,) float32 each."""
-        idx = np.argmax(np.stack([r[ys, xs] for r in self.per_scale]), axis=0) \
+        lin = ys * self.response.shape[1] + xs          # flat take: cheaper than 2-D indexing
+        idx = np.argmax(np.stack([r.take(lin) for r in self.per_scale]), axis=0) \
             if ys.size else np.zeros(0, np.int64)
         out = np.zeros((3, ys.size), np.float32)
         for i, (f, *hs) in enumerate(self.levels):
@@ -370,7 +408,7 @@ def coherence(gray: np.ndarray, sigma_int: float) -> np.ndarray:
     # the products share one full-resolution buffer (fresh frame-sized
     # arrays cost page faults); the values are the plain expressions'
     prod = np.empty_like(gx)
-    j = [cv2.GaussianBlur(cv2.resize(np.multiply(a, b, out=prod), size,
+    j = [cv2.GaussianBlur(cv2.resize(cv2.multiply(a, b, dst=prod), size,
                                      interpolation=cv2.INTER_AREA), (0, 0), s)
          for a, b in ((gx, gx), (gy, gy), (gx, gy))]
     # coh = magnitude(j0 - j1, 2 j2) / (j0 + j1 + 1e-6)
@@ -406,6 +444,9 @@ def _nms_sparse(response, ys, xs, normal_c, rad) -> np.ndarray:
     return ok
 
 
+HOUGH_THETA_RAD = np.pi / 360   # Hough angle step
+
+
 def _segments(shape: tuple[int, int], ys: np.ndarray, xs: np.ndarray, dirs: np.ndarray,
               diag: float, p: ClassicalParams) -> np.ndarray:
     """Near-straight segments, (N, 4) float64 x1, y1, x2, y2.
@@ -417,17 +458,34 @@ def _segments(shape: tuple[int, int], ys: np.ndarray, xs: np.ndarray, dirs: np.n
     nbins = int(round(180.0 / p.bin_deg))
     half = math.radians(p.bin_deg)          # window: one bin each side, overlapping
     out = []
+    # sorted by direction, a bin's pixels are one or two index ranges: the
+    # exact window test runs on those only (the mask voted is the same)
+    order = np.argsort(dirs)
+    d_s = dirs[order]
+    pad = 1e-4
+
+    def window(lo, hi):
+        parts = []
+        if lo < 0:
+            parts.append(np.arange(np.searchsorted(d_s, lo + math.pi), d_s.size))
+        if hi > math.pi:
+            parts.append(np.arange(np.searchsorted(d_s, hi - math.pi, "right")))
+        parts.append(np.arange(np.searchsorted(d_s, max(lo, 0.0)),
+                               np.searchsorted(d_s, min(hi, math.pi), "right")))
+        return order[np.concatenate(parts)]
+
     for b in range(nbins):
         phi = b * math.pi / nbins
-        sel = np.abs(((dirs - phi) + math.pi / 2) % math.pi - math.pi / 2) <= half
-        if sel.sum() < p.min_length * diag * 0.5:
+        idx = window(phi - half - pad, phi + half + pad)
+        idx = idx[np.abs(((dirs[idx] - phi) + math.pi / 2) % math.pi - math.pi / 2) <= half]
+        if idx.size < p.min_length * diag * 0.5:
             continue
         # the image up to the bin's last row and column: the origin (so every
         # rho and the vote order) stays, the accumulator shrinks with it
-        by, bx = ys[sel], xs[sel]
+        by, bx = ys[idx], xs[idx]
         m = np.zeros((int(by.max()) + 1, int(bx.max()) + 1), np.uint8)
         m[by, bx] = 255
-        lines = cv2.HoughLinesP(m, 1, np.pi / 360,
+        lines = cv2.HoughLinesP(m, 1, HOUGH_THETA_RAD,
                                 threshold=max(int(p.min_length * diag * 0.5), 5),
                                 minLineLength=p.min_length * diag, maxLineGap=p.max_gap * diag)
         if lines is None:
@@ -512,6 +570,100 @@ def profile_half_width(gray: np.ndarray, poly: np.ndarray, max_half: float) -> f
     return float(np.clip(0.5 * (hi - lo + 1) * step, 0.5, max_half))
 
 
+GROW_PASSES = 2          # grow, refit, grow again along the refitted curve
+GROW_ON = (-1.0, -0.5, 0.0, 0.5, 1.0)   # px (x k) across the curve: on the line ...
+GROW_FLANK = (4.0, 5.0, 6.0, 7.0, 8.0)  # ... and its flanks, each side
+SNR_FLOOR = 0.5          # gray levels added to the flanks' level: plain ground is not noise-free
+GROW_FLOOR = 2.0         # gray levels: the least response a followed step has
+GROW_DENSITY = 0.5       # share of supported steps within a window that extends a line
+
+
+def _moving_mean(v: np.ndarray, win: int) -> np.ndarray:
+    """Mean of ``v`` over a centred window of ``win`` samples (shrunk at the ends)."""
+    cs = np.concatenate([[0.0], np.cumsum(v, dtype=np.float64)])
+    i = np.arange(v.size)
+    lo, hi = np.maximum(i - win // 2, 0), np.minimum(i + win // 2 + 1, v.size)
+    return (cs[hi] - cs[lo]) / (hi - lo)
+
+
+def _extend(ok: np.ndarray, a: int, b: int, gap: int) -> tuple[int, int]:
+    """Grow the index span [a, b] over the ``ok`` steps beyond it, bridging
+    at most ``gap`` steps without one."""
+    def reach(idx, start):
+        if idx.size == 0:
+            return start
+        d = np.abs(np.diff(np.concatenate([[start], idx])))
+        brk = np.flatnonzero(d > gap)
+        if brk.size == 0:
+            return int(idx[-1])
+        return int(idx[brk[0] - 1]) if brk[0] > 0 else start
+    right = np.flatnonzero(ok[b + 1:]) + b + 1
+    left = (np.flatnonzero(ok[:a]))[::-1]
+    return reach(left, a), reach(right, b)
+
+
+def _grow(resp, c, u, nrm, s_n, t_n, coef, diag, k, p):
+    """Follow a line beyond (and through the gaps of) its ridge pixels on the
+    dense response: a step along the curve counts where the strongest
+    response within 1 px of it exceeds ``grow_snr`` times the mean response
+    of its flanks (4-8 px off, both sides, averaged over the bridging
+    window: the local texture level) and ``GROW_FLOOR``, and the line
+    grows over such steps while at least ``GROW_DENSITY`` of a window
+    supports it. Noise-aware: the same faint ridge counts on plain ground
+    and not inside texture of its own strength.
+
+    :returns: ``(s, coef, snr)``: the along-line positions with
+        evidence (the ridge pixels' and the followed steps'), the refitted
+        curve, and the line's median response over its flanks' mean
+        response plus ``SNR_FLOOR`` (its contrast against the local texture).
+    """
+    H, W = resp.shape
+    corners = np.array([[0, 0], [W - 1, 0], [0, H - 1], [W - 1, H - 1]], float) - c
+    sc = corners @ u
+    ss = np.arange(math.floor(sc.min()), math.ceil(sc.max()) + 1, 1.0)
+    on = np.asarray(GROW_ON) * k
+    fl = np.asarray(GROW_FLANK) * k
+    offs = np.concatenate([on, fl, -fl])[:, None]
+    gap = max(int(round(p.max_gap * diag)), 1)
+    win = 2 * gap + 1
+    s_all = s_n
+    for _ in range(GROW_PASSES):
+        a_s, b_s = float(s_all.min()), float(s_all.max())
+        # the curve, continued straight beyond its data (a quadratic would swing off)
+        cl = np.clip(ss, a_s, b_s)
+        tc = np.polyval(coef, cl) + np.polyval(np.polyder(coef), cl) * (ss - cl)
+        mx = (c[0] + ss * u[0] + (tc + offs) * nrm[0]).astype(np.float32)
+        my = (c[1] + ss * u[1] + (tc + offs) * nrm[1]).astype(np.float32)
+        inside = ((mx[0] >= 0) & (mx[0] <= W - 1) & (my[0] >= 0) & (my[0] <= H - 1))
+        smp = cv2.remap(resp, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        n_on = on.size
+        r_on = smp[:n_on].max(0)
+        t_on = tc + on[np.argmax(smp[:n_on], axis=0)]
+        bg = _moving_mean(smp[n_on:].mean(0), win)
+        sup = inside & (r_on > np.maximum(GROW_FLOOR, p.grow_snr * bg))
+        ok = sup & (_moving_mean(sup.astype(np.float64), win) >= GROW_DENSITY)
+        ia0 = int(np.searchsorted(ss, a_s))
+        ib0 = min(int(np.searchsorted(ss, b_s)), ss.size - 1)
+        ia, ib = _extend(ok, ia0, ib0, gap)
+        span = np.zeros(ss.size, bool)
+        span[ia:ib + 1] = True
+        grown = sup & span
+        s_new = np.concatenate([s_n, ss[grown]])
+        t_new = np.concatenate([t_n, t_on[grown]])
+        deg = 2 if np.ptp(s_new) > 0.2 * diag else 1
+        coef = np.polyfit(s_new, t_new, deg)
+        good = np.abs(t_new - np.polyval(coef, s_new)) <= 1.5 * k
+        s_all = s_new[good]
+        ins = np.flatnonzero(inside)
+        if (ia == ia0 and ib == ib0) or ins.size == 0 or (ia <= ins[0] and ib >= ins[-1]):
+            break                   # not grown, or across the whole image: no further to go
+    on_line = sup & span
+    level = float(np.mean(smp[n_on:][:, span & inside])) if (span & inside).any() else 0.0
+    snr = float(np.median(r_on[on_line])) / (level + SNR_FLOOR) if on_line.any() else 0.0
+    return s_all, coef, snr
+
+
+DUPLICATE_OVERLAP_PCT = 80.0  # % of the overlap within reach that makes a line a duplicate
 WEAK_DUPLICATE_RATIO = 0.5     # a line under half a parallel neighbour's confidence ...
 WEAK_DUPLICATE_WIDTHS = 3.0    # ... within 3 times their half widths of it is the same conductor
 
@@ -540,7 +692,9 @@ def _suppress_duplicates(lines: list[DetectedLine], angle_tol: float, gap_px: fl
             # signed offset of ln from big's polyline at ln's samples
             off_ln = (ln.points_px[inside] - big.points_px[0]) @ nrm
             off_big = np.interp(along[inside], span, (big.points_px - big.points_px[0]) @ nrm)
-            off = float(np.median(off_ln - off_big))
+            # most of the overlap, not its median: two conductors that
+            # converge (perspective) meet at one end and are not one
+            off = float(np.percentile(np.abs(off_ln - off_big), DUPLICATE_OVERLAP_PCT))
             reach = big.half_width_px + ln.half_width_px
             # a much weaker parallel ridge a few widths off a strong line is
             # its side lobe (a thick bundle's edge), not another conductor
@@ -629,17 +783,17 @@ class ClassicalLineDetector:
         if gain != 1.0:
             img = cv2.convertScaleAbs(img, alpha=gain)
         if rows is None:
-            gray, resp, ys, xs, dirs = self._ridge_pixels(img)
+            gray, resp, ys, xs, dirs, sig = self._ridge_pixels(img)
             strength = resp[ys, xs]
         else:
             rows = np.asarray(rows, bool)
             if rows.shape != (h0,):
                 raise ShapeError(f"rows must be ({h0},) bool, got {rows.shape}")
-            gray, ys, xs, dirs, strength = self._ridge_pixels_in_rows(img, rows, h0)
+            gray, resp, ys, xs, dirs, strength, sig = self._ridge_pixels_in_rows(img, rows, h0)
         diag = math.hypot(*gray.shape)
         k = diag / REF_DIAG_PX
         segs = _segments(gray.shape, ys, xs, dirs, diag, p)
-        lines = self._group(segs, ys, xs, dirs, strength, gray, diag, k)
+        lines = self._group(segs, ys, xs, dirs, strength, sig / k, gray, resp, diag, k)
         if scale != 1.0:
             for ln in lines:
                 ln.points_px = ln.points_px / scale
@@ -657,8 +811,9 @@ class ClassicalLineDetector:
         return int(math.ceil(max(6 * s + 6, 4 * p.coherence_px * k + 4) + 2 * s + 4))
 
     def _ridge_pixels_in_rows(self, img: np.ndarray, rows: np.ndarray, h0: int):
-        """``(gray, ys, xs, dirs, strength)`` of the ridge pixels in ``rows``
-        (full-image rows) of the work image ``img``."""
+        """``(gray, resp, ys, xs, dirs, strength, sig)`` of the ridge pixels in
+        ``rows`` (full-image rows) of the work image ``img``; ``resp`` is the
+        response in the work rows that hold them, 0 elsewhere."""
         H = img.shape[0]
         gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
         diag = math.hypot(*gray.shape)
@@ -669,26 +824,31 @@ class ClassicalLineDetector:
         inside = cum[np.maximum(edges[1:], edges[:-1] + 1).clip(max=h0)] - cum[edges[:-1]] > 0
         ctx = self._context_px(k)
         parts = []
+        resp_all = np.zeros(gray.shape, np.float32)
         for a, b in _runs(inside, merge_gap=2 * ctx):
             # even start and height: the half-resolution copies (exact 2x2
             # means) keep the whole image's grid
             s0 = max((a - ctx) // 2 * 2, 0)
             s1 = min(s0 + (b + ctx - s0 + 1) // 2 * 2, H)
-            _, resp, ys, xs, dirs = self._ridge_pixels(img[s0:s1], diag)
+            _, resp, ys, xs, dirs, sig = self._ridge_pixels(img[s0:s1], diag)
             ys = ys + s0
             keep = inside[ys]
-            parts.append((ys[keep], xs[keep], dirs[keep], resp[ys[keep] - s0, xs[keep]]))
+            rin = inside[s0:s1]
+            resp_all[s0:s1][rin] = resp[rin]
+            parts.append((ys[keep], xs[keep], dirs[keep], resp[ys[keep] - s0, xs[keep]], sig[keep]))
         if not parts:
             e = np.zeros(0, np.int64)
-            return gray, e, e, np.zeros(0, np.float32), np.zeros(0, np.float32)
-        ys, xs, dirs, strength = (np.concatenate(a) for a in zip(*parts))
-        return gray, ys, xs, dirs, strength
+            f = np.zeros(0, np.float32)
+            return gray, resp_all, e, e, f, f, f
+        ys, xs, dirs, strength, sig = (np.concatenate(a) for a in zip(*parts))
+        return gray, resp_all, ys, xs, dirs, strength, sig
 
     def _ridge_pixels(self, img: np.ndarray, diag: float | None = None):
-        """``(gray, response, ys, xs, dirs)`` of a work-resolution BGR image:
-        the combined ridge response and its 1-px ridge pixels with their
-        line directions (rad, [0, pi)). ``diag``: px, the diagonal the
-        scales follow (a strip's is the whole image's; None: img's own)."""
+        """``(gray, response, ys, xs, dirs, sig)`` of a work-resolution BGR
+        image: the combined ridge response and its 1-px ridge pixels with
+        their line directions (rad, [0, pi)) and scales (px, of the strongest
+        response). ``diag``: px, the diagonal the scales follow (a strip's is
+        the whole image's; None: img's own)."""
         p = self.params
         gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
         diag = math.hypot(*gray.shape) if diag is None else diag
@@ -721,9 +881,10 @@ class ClassicalLineDetector:
         ok = _nms_sparse(resp, ys, xs, normal_c, 2.0 * sig)
         ys, xs = ys[ok], xs[ok]
         dirs = np.mod(normal_c[ok] + np.pi / 2, np.pi)
-        return gray, resp, ys, xs, dirs
+        return gray, resp, ys, xs, dirs, sig[ok]
 
-    def _group(self, segs, ys, xs, dirs, strength, gray, diag, k) -> list[DetectedLine]:
+    def _group(self, segs, ys, xs, dirs, strength, scale, gray, resp, diag, k) -> list[DetectedLine]:
+        """``scale``: each ridge pixel's scale, px at the reference diagonal."""
         p = self.params
         if len(segs) == 0:
             return []
@@ -756,12 +917,18 @@ class ClassicalLineDetector:
             if s_n.size < 5:
                 continue
             contrast = float(np.median(strength[near][keep]))
+            snr = 0.0
+            if p.grow_snr > 0 and np.median(scale[near][keep]) <= p.grow_max_sigma_px:
+                # the Hough extent of a faint line is where its ridge stayed
+                # above ``contrast``; the line goes on where its response
+                # still stands out of its flanks
+                s_n, coef, snr = _grow(resp, c, u, nrm, s_n, t_n[keep], coef, diag, k, p)
             support = np.unique(np.rint(s_n)).size          # px of length with ridge evidence
             ss = np.linspace(s_n.min(), s_n.max(), max(int(np.ptp(s_n) / 4) + 2, 2))
             tt = np.polyval(coef, ss)
             poly = c + ss[:, None] * u + tt[:, None] * nrm
             hw = profile_half_width(gray, poly, p.max_half_width_px * k)
-            cands.append((support / diag, poly, hw, ang, contrast))
+            cands.append((support / diag, poly, hw, ang, contrast, snr))
         if not cands:
             return []
         # dominant direction of the long lines (length-weighted, doubled angles)
@@ -769,14 +936,14 @@ class ClassicalLineDetector:
         angs = np.array([c[3] for c in cands])
         dom = 0.5 * math.atan2((wts * np.sin(2 * angs)).sum(), (wts * np.cos(2 * angs)).sum())
         out = []
-        for frac, poly, hw, ang, contrast in cands:
+        for frac, poly, hw, ang, contrast, snr in cands:
             d = abs(((ang - dom) + math.pi / 2) % math.pi - math.pi / 2)
             par = math.exp(-0.5 * (math.degrees(d) / p.parallel_deg) ** 2)
             # evidence of a line of contrast A seen over length L in noise
             # grows as A sqrt(L) (the noise averages out along it): a long
             # faint conductor is as sure as a short strong one
-            con = 1.0 - math.exp(-contrast / p.contrast_ref
-                                 * math.sqrt(frac / p.full_length) ** p.length_evidence)
+            rel = max(contrast / p.contrast_ref, snr / p.snr_ref if p.snr_ref > 0 else 0.0)
+            con = 1.0 - math.exp(-rel * math.sqrt(frac / p.full_length) ** p.length_evidence)
             conf = min(frac / p.full_length, 1.0) * par * con
             out.append(DetectedLine(poly, max(hw, p.min_half_width_px * k), float(conf), ang))
         return _suppress_duplicates(out, math.radians(p.merge_angle_deg), 1.0 * k)

@@ -225,9 +225,11 @@ def test_long_faint_conductor_over_clutter_gets_a_centreline(seed):
     assert np.mean(hit) > 0.8
     d = _dist_to_lines(centre.shape, [(0, 120, 539, 200)])
     assert (d[centre] > 3).mean() < 0.02          # the 60 clutter strokes stay out
-    # without the length evidence the same conductor scores lower
-    conf = max(ln.confidence for ln in lines)
-    conf0 = max(ln.confidence for ln in ld.ClassicalLineDetector(length_evidence=0).detect_lines(bgr)[0])
+    # without the length evidence the same conductor scores lower (on the
+    # fixed contrast term: against its flanks' level, snr_ref, it is sure either way)
+    conf = max(ln.confidence for ln in ld.ClassicalLineDetector(snr_ref=0).detect_lines(bgr)[0])
+    conf0 = max(ln.confidence for ln in
+                ld.ClassicalLineDetector(length_evidence=0, snr_ref=0).detect_lines(bgr)[0])
     assert conf >= det.params.centre_confidence and conf > conf0 + 0.05
 
 
@@ -313,12 +315,12 @@ def test_rows_restrict_detection_and_keep_the_whole_image_result_inside(size):
     scale = min(1.0, det.params.work_diag_px / math.hypot(h0, w0))
     img = bgr if scale == 1.0 else cv2.resize(bgr, (round(w0 * scale), round(h0 * scale)),
                                                 interpolation=cv2.INTER_AREA)
-    _, resp, ys, xs, _ = det._ridge_pixels(img)
+    _, resp, ys, xs, _, _ = det._ridge_pixels(img)
     # odd band starts too: rows 1-2 px off an even work row
     for lo, hi in ((int(135 * sy), int(285 * sy)), (int(137 * sy) + 1, int(181 * sy) + 1)):
         r = np.zeros(h0, bool)
         r[lo:hi] = True
-        _, ys_b, xs_b, _, st_b = det._ridge_pixels_in_rows(img, r, h0)
+        _, _, ys_b, xs_b, _, st_b, _ = det._ridge_pixels_in_rows(img, r, h0)
         work_rows = np.zeros(img.shape[0], bool)
         work_rows[int(lo * scale):int(math.ceil(hi * scale))] = True
         sel = work_rows[ys]
@@ -381,5 +383,98 @@ def test_an_under_exposed_image_finds_the_same_lines():
     assert ld.exposure_gain(dark, 70.0, 4.0) > 1.5
     _, centre = det.detect(dark)
     assert min(_coverage(centre, lines)) > 0.9
-    _, off = ld.ClassicalLineDetector(reference_gray=0.0).detect(dark)
-    assert min(_coverage(off, lines)) < min(_coverage(centre, lines))      # what the gain buys
+    # what the gain buys, on its own (following faint lines, grow_snr, also
+    # finds these lines without it)
+    _, with_gain = ld.ClassicalLineDetector(grow_snr=0.0).detect(dark)
+    _, off = ld.ClassicalLineDetector(reference_gray=0.0, grow_snr=0.0).detect(dark)
+    assert min(_coverage(off, lines)) < min(_coverage(with_gain, lines))
+
+
+def _survey_render(scene, family, seed, kf_index):
+    """The lower left camera (cam2) of a survey key frame, as
+    benchmarks/detection_families.py renders it: (clean render, camera, key frame)."""
+    from clearance_engine.fixtures import render as rnd
+    from clearance_engine.fixtures import sim
+    from clearance_engine.fixtures.world import build_world
+
+    world = build_world(scene, seed, family=family)
+    kf = sim.plan_flight(world, "survey", 2, 1, seed=seed)[kf_index]
+    cam = sim.build_rig(sim.rig_spec("survey"), 1.0, seed).cameras[2]
+    view = rnd.view_for(world, cam, *world.pose_to_geodetic(kf.position_world, kf.R_world_body))
+    return rnd.render(world, view), cam, kf
+
+
+def _recall_precision(centre, mask):
+    """Share of the mask's skeleton within 3 px of the centreline, share of
+    the centreline within 3 px of the mask."""
+    from clearance_engine.evaluation.metrics_detection import thin
+
+    to_centre = cv2.distanceTransform((~centre).astype(np.uint8), cv2.DIST_L2, 5)
+    to_mask = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+    skel = thin(mask)
+    return (to_centre[skel] <= 3).mean(), (to_mask[centre] <= 3).mean() if centre.any() else 1.0
+
+
+@pytest.fixture(scope="module")
+def stubble_render():
+    return _survey_render("farmland", "stubble", 1, 0)[0]
+
+
+# what the old detector was: no following of faint lines, no contrast against the local texture
+WITHOUT_ROBUSTNESS = {"grow_snr": 0.0, "snr_ref": 0.0}
+
+
+@pytest.mark.parametrize("effect", [{"jpeg_quality": 60}, {"defocus_sigma_px": 1.0}])
+def test_a_conductor_over_stubble_under_jpeg_or_defocus_is_followed(stubble_render, effect):
+    """JPEG 60 or 1 px of defocus halve a thin conductor's ridge response
+    over stubble: its ridge pixels break up, so the Hough extent and with it
+    the confidence fall (0.25, under centre_confidence). Followed along the
+    dense response where it stands out of its flanks (grow_snr), and judged
+    against the local texture level (snr_ref), both conductors are found
+    across the frame; the stubble gives no line."""
+    from clearance_engine.fixtures import effects as fx
+
+    mask = np.asarray(stubble_render.conductor_mask, bool)
+    img = fx.apply_effects(stubble_render.image, fx.CameraEffects(**effect), np.random.default_rng(0))
+    recall, precision = _recall_precision(ld.ClassicalLineDetector().detect(img)[1], mask)
+    assert recall > 0.95 and precision > 0.99
+    old_recall, _ = _recall_precision(ld.ClassicalLineDetector(**WITHOUT_ROBUSTNESS).detect(img)[1], mask)
+    assert old_recall < 0.2
+    # the textured ground below the conductors, on its own: no line
+    ground = img[420:]
+    assert not mask[420:].any()
+    assert not ld.ClassicalLineDetector().detect(np.ascontiguousarray(ground))[1].any()
+
+
+def test_a_faint_conductor_over_plain_roofs_is_judged_against_the_local_texture():
+    """Village, plain roofs, the seed's random camera effects (-1.3 EV,
+    defocus 1 px, JPEG 64): the followed conductors span the frame but their
+    contrast (about 5.7 gray levels) against the fixed contrast_ref leaves
+    them at 0.29. Their response is ~15 times their flanks' (plain ground),
+    so against the local texture level (snr_ref) they are sure."""
+    from clearance_engine.fixtures import effects as fx
+
+    clean, cam, kf = _survey_render("village", "plain-roofs", 2, 0)
+    eff = fx.sample_effects(np.random.default_rng([2, 29, kf.index, cam.index]), focal_px=cam.intrinsics[0])
+    img = fx.apply_effects(clean.image, eff, np.random.default_rng([2, 13, kf.index, cam.index]))
+    mask = np.asarray(clean.conductor_mask, bool)
+    recall, precision = _recall_precision(ld.ClassicalLineDetector().detect(img)[1], mask)
+    assert recall > 0.95 and precision > 0.99
+    fixed_only, _ = _recall_precision(ld.ClassicalLineDetector(snr_ref=0.0).detect(img)[1], mask)
+    assert fixed_only < 0.2
+
+
+def test_converging_conductors_are_not_taken_for_one(monkeypatch):
+    """Two conductors that converge in perspective (7 px apart at one end,
+    meeting at the other, 0.7 deg apart): their median offset is inside a
+    band, but most of their overlap is not, so both are kept; judged by the
+    median (as before) the weaker one was dropped (PLDM image 12)."""
+    xs = np.linspace(0, 540, 28)
+    strong = ld.DetectedLine(np.stack([xs, np.full_like(xs, 100.0)], 1), 1.5, 0.8, 0.0)
+    weak = ld.DetectedLine(np.stack([xs, 100.0 + 7.0 * xs / 540], 1), 1.5, 0.6, math.atan2(7, 540))
+    assert len(ld._suppress_duplicates([strong, weak], math.radians(2.0), 1.0)) == 2
+    # the same line seen twice (1 px apart along its whole length) is one
+    twin = ld.DetectedLine(strong.points_px + [0.0, 1.0], 1.5, 0.6, 0.0)
+    assert len(ld._suppress_duplicates([strong, twin], math.radians(2.0), 1.0)) == 1
+    monkeypatch.setattr(ld, "DUPLICATE_OVERLAP_PCT", 50.0)
+    assert len(ld._suppress_duplicates([strong, weak], math.radians(2.0), 1.0)) == 1
