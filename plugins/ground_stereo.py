@@ -283,6 +283,23 @@ def _intervals(cols: np.ndarray, gap: int) -> list[tuple[int, int]]:
     return list(zip(starts.tolist(), stops.tolist()))
 
 
+def match_histogram(image: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 ``image`` with its gray-level histogram mapped onto
+    ``reference``'s (a monotonic look-up table from the two cumulative
+    histograms). The two cameras of a pair may expose differently (their
+    own exposure, gamma, gain): the matcher compares gray levels, so a
+    right view 1-2 EV brighter matches nothing. A pair exposed alike maps
+    to itself (within a level)."""
+    hist_i = np.bincount(image.ravel(), minlength=256).astype(np.float64)
+    hist_r = np.bincount(reference.ravel(), minlength=256).astype(np.float64)
+    cdf_i = np.cumsum(hist_i) / max(hist_i.sum(), 1.0)
+    cdf_r = np.cumsum(hist_r) / max(hist_r.sum(), 1.0)
+    # each level goes to the reference level at the same cumulative share (its bin's middle)
+    mid = cdf_i - 0.5 * hist_i / max(hist_i.sum(), 1.0)
+    lut = np.clip(np.searchsorted(cdf_r, mid, side="left"), 0, 255).astype(np.uint8)
+    return cv2.LUT(image, lut)
+
+
 def _roi_crops(region: np.ndarray, strip_rows: int | None, row_margin: int, ctx: int) -> list[tuple]:
     """The crops that cover ``region``: row strips, and in each the column
     intervals holding region pixels, as ``(y0, y1, ya, yb, x0, x1, xa, xb)``
@@ -310,7 +327,11 @@ class SgmOptions:
     removed (0 disables). speckle_range_px: float, px, disparity step inside
     one blob. min_texture: float, gray levels / px, minimum mean |d/dx| over
     the block (0 disables). strip_rows: int or None, row strip height for
-    ROI matching.
+    ROI matching. histogram_levels: float, gray levels: when mapping the
+    right view's histogram onto the left's moves its pixels by more than
+    this on average, the cameras exposed apart and the mapped right view is
+    matched (:func:`match_histogram`; with camera effects drawn per camera
+    the rendered pairs differ by 11 levels; 0 disables).
     """
 
     block_size: int | None = None
@@ -320,6 +341,7 @@ class SgmOptions:
     speckle_range_px: float = 2.0
     min_texture: float = 0.2
     strip_rows: int | None = None
+    histogram_levels: float = 5.0
 
 
 def match_dense(left: np.ndarray, right: np.ndarray, *, max_disparity: float,
@@ -347,6 +369,12 @@ def match_dense(left: np.ndarray, right: np.ndarray, *, max_disparity: float,
     """
     o = SgmOptions(**sgm_options)
     gl, gr = _check_pair(left, right, max_disparity)
+    if o.histogram_levels > 0:
+        matched = match_histogram(gr, gl)
+        # only a pair that really exposed apart (a few levels of difference is
+        # the views' own content: Middlebury motorcycle 3.0, rendered pairs 0.9)
+        if float(np.mean(cv2.absdiff(matched, gr))) > o.histogram_levels:
+            gr = matched
     h, w = gl.shape
     block = default_block_size(gl.shape) if o.block_size is None else int(o.block_size)
     if block < 1 or block % 2 == 0:

@@ -558,3 +558,24 @@ def test_sgm_options_are_match_dense_keywords(planar_pair):
         gs.match_dense(left, right, max_disparity=31, blok_size=5)
     with pytest.raises(PluginError, match="did you mean 'strip_rows'"):
         gs.SgbmGroundReconstructor(strip_row=64)
+
+
+def test_a_right_view_exposed_apart_is_matched_after_its_histogram_is_mapped(planar_pair):
+    """Issue 21: each camera has its own exposure and gamma (camera effects
+    drawn per camera: 1-2 EV apart). The matcher compares gray levels, so
+    the right view's histogram is mapped onto the left's first; a pair
+    exposed alike is left exactly as it is."""
+    left, right, gt = planar_pair
+    dark = np.clip(255.0 * (right / 255.0) ** 1.6 * 0.45, 0, 255).astype(np.uint8)   # -1.2 EV, gamma 1.6
+    mapped = gs.match_histogram(dark, left)
+    inner = np.zeros(gt.shape, bool)
+    inner[20:-20, 60:-20] = True                   # the right view's edge holds the fixture's black border
+    assert np.abs(mapped.astype(int) - right.astype(int))[inner].mean() < 3.0
+    def good(res):
+        return float(np.mean(np.abs(res.strict[inner] - gt[inner]) <= 0.5))
+    off = gs.match_dense(left, dark, max_disparity=31, histogram_levels=0)
+    on = gs.match_dense(left, dark, max_disparity=31)
+    assert good(on) > 0.95 and good(off) < 0.5 * good(on)
+    same = gs.match_dense(left, right, max_disparity=31)
+    plain = gs.match_dense(left, right, max_disparity=31, histogram_levels=0)
+    np.testing.assert_array_equal(same.strict, plain.strict)             # alike: untouched
