@@ -244,10 +244,23 @@ def _views_job(job):
     return cached_views(cache, key, make)
 
 
-def training_views(seeds, side_seeds, families, keyframes: int, spacing_m: float, family_keyframes: int,
-                   scale: float, effects=EFFECT_MODES, cache_dir: Path | None = None, workers: int = 1,
-                   variants: int = 1, scenes=None, log=print) -> dict[str, list[seg_eval.Sample]]:
-    """The synthetic training domains, every view in each camera-effects mode of ``effects``:
+@dataclass(frozen=True)
+class ViewPlan:
+    """How many views: ``keyframes`` key frames ``spacing_m`` apart of the
+    default look, ``family_keyframes`` of each other family, ``variants``
+    appearance variants of a family, rendered at ``scale``."""
+    keyframes: int
+    spacing_m: float
+    family_keyframes: int
+    scale: float
+    variants: int = 1
+
+
+def training_views(seeds, side_seeds, families, plan: ViewPlan, effects=EFFECT_MODES,
+                   cache_dir: Path | None = None, workers: int = 1, scenes=None,
+                   log=print) -> dict[str, list[seg_eval.Sample]]:
+    """The synthetic training domains, every view in each camera-effects mode of ``effects``
+    (``plan``: how many, :class:`ViewPlan`):
 
     - ``synthetic``: the default look, ``scenes`` (default all) x both profiles x ``seeds``,
       ``keyframes`` key frames ``spacing_m`` apart;
@@ -264,6 +277,8 @@ def training_views(seeds, side_seeds, families, keyframes: int, spacing_m: float
     from clearance_engine.fixtures.sim import PROFILES
     from clearance_engine.fixtures.world import SCENES
 
+    keyframes, spacing_m, family_keyframes, scale, variants = (
+        plan.keyframes, plan.spacing_m, plan.family_keyframes, plan.scale, plan.variants)
     bad = sorted(set(families) - set(DEV_FAMILIES))
     if bad:
         raise PluginError(f"families {bad}: only development families {DEV_FAMILIES} may be trained on")
@@ -488,8 +503,8 @@ def main(argv=None) -> int:
         ap.error(f"--families: some of {', '.join(DEV_FAMILIES)}; --effects: some of {', '.join(EFFECT_MODES)}")
     domains = {}
     if not args.no_synthetic:
-        domains = training_views(seeds, side_seeds, families, args.keyframes, args.spacing_m, args.family_keyframes,
-                                 args.scale, effects, args.cache, args.workers, args.variants)
+        plan = ViewPlan(args.keyframes, args.spacing_m, args.family_keyframes, args.scale, args.variants)
+        domains = training_views(seeds, side_seeds, families, plan, effects, args.cache, args.workers)
     if tiles:
         domains["aerial-seg"] = list(seg_eval.iter_aerial(args.aerial, tiles))
     t_fit = time.perf_counter()

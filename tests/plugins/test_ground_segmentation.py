@@ -270,7 +270,7 @@ def test_held_back_families_are_never_rendered_for_training():
         with pytest.raises(PluginError, match="held back"):
             seg_train.family_world(world, fam, 1)
     with pytest.raises(PluginError, match="development families"):
-        seg_train.training_views([1], [], ["gravel"], 1, 12.0, 1, 0.25)
+        seg_train.training_views([1], [], ["gravel"], seg_train.ViewPlan(1, 12.0, 1, 0.25))
     assert seg_train.family_world(world, "grass", 1).appearance.family == "grass"
 
 
