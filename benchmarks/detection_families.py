@@ -40,9 +40,7 @@ from clearance_engine.fixtures import render as rnd  # noqa: E402
 from clearance_engine.fixtures import sim  # noqa: E402
 from clearance_engine.fixtures.world import build_world  # noqa: E402
 
-DEVELOPMENT = ("default", "croprows-parallel", "croprows-oblique", "stubble", "bare-soil", "grass",
-               "plain-roofs", "low-sun", "bright-conductors")
-HELD_BACK = ("gravel", "water-glint", "overcast", "paving")
+DEVELOPMENT, HELD_BACK = fam.DEVELOPMENT, fam.HELD_BACK
 SCENE_OF = {"plain-roofs": "village", "water-glint": "riverhill"}
 TOL_PX, MIN_WIDTH_PX = 3.0, 2.5
 BUNDLE_CLOSE_PX = 11

@@ -51,6 +51,7 @@ import numpy as np
 
 from clearance_engine.errors import PluginError
 from clearance_engine.evaluation.metrics_segmentation import IGNORE_INDEX
+from clearance_engine.fixtures import families as looks
 
 from ..evaluation import segmentation as seg_eval
 from ..ground_segmentation import (
@@ -76,10 +77,11 @@ SHARED_AERIAL = REPO.parent / "shared" / "data" / "aerial-seg"
 # synthetic renders
 # --------------------------------------------------------------------------
 
-DEV_FAMILIES = ("default", "croprows-parallel", "croprows-oblique", "stubble", "bare-soil", "grass",
-                "plain-roofs", "low-sun", "bright-conductors")
 # never rendered for training nor looked at here (docs/results/README.md, "Appearance families")
-HELD_BACK_FAMILIES = ("gravel", "water-glint", "overcast", "paving")
+HELD_BACK_FAMILIES = looks.HELD_BACK
+# orthophoto paints a photo's roads, roofs and sea flat on ground whose class
+# stays the world's: its class maps say "other" where the image shows a road
+DEV_FAMILIES = tuple(f for f in looks.DEVELOPMENT if f != "orthophoto")
 # side passes (fixtures/side_scene.py): benchmarks/side_pass.py flies seeds 0-5, so train and
 # measure on others
 SIDE_TRAIN_SEEDS = (6, 7, 8, 9)
@@ -103,13 +105,11 @@ class View:
 
 def family_world(world, family: str, seed: int):
     """``world`` in the appearance ``family`` (development families only)."""
-    from clearance_engine.fixtures.families import appearance_for
-
     if family in HELD_BACK_FAMILIES:
         raise PluginError(f"family {family!r} is held back: never rendered for training or tuning")
     if family == "default":
         return world
-    ap = appearance_for(family, seed)
+    ap = looks.appearance_for(family, seed)
     return dataclasses.replace(world, appearance=ap, sun_world=ap.sun_world(world.azimuth_rad, world.sun_world))
 
 
