@@ -29,7 +29,7 @@ from clearance_engine.geo import geometry as geom
 from clearance_engine.judging.observability import ColumnParams, observe_columns
 from clearance_engine.judging.partial import GroundView
 from clearance_engine.pluginmanager import build_registry
-from clearance_engine.records import LINE_NOT_MEASURED_REASONS, FrameEvidence
+from clearance_engine.records import GROUND_CLASSES, LINE_NOT_MEASURED_REASONS, FrameEvidence
 
 from .fusion import ConductorFusion, FusionParams
 from .rectify import Rectifier, rectifiers
@@ -388,12 +388,7 @@ class Pipeline:
         prev = self._prev_rows.get(k)
         if prev is not None and len(prev) == h:
             rows |= prev
-        m = cfg.line_search_rows_px
-        if rows.any() and m > 0:
-            c = np.concatenate([[0], np.cumsum(rows)])
-            i = np.arange(h)
-            rows = c[np.minimum(i + m + 1, h)] - c[np.maximum(i - m, 0)] > 0
-        return rows
+        return _widen_rows(rows, cfg.line_search_rows_px)
 
     def _detect_lines(self, pairs: dict, search: dict | None = None) -> dict:
         """``{k: ((prob_l, cl_l), (prob_r, cl_r))}`` of the rectified pairs
@@ -415,11 +410,7 @@ class Pipeline:
                 h, w = cl_l.shape
                 out[k] = (lefts[k], (np.zeros((h, w), np.float32), np.zeros((h, w), bool)))
             elif self._detect_rows:
-                # widen the rows by m: a running count over a (2m + 1)-row window
-                c = np.concatenate([[0], np.cumsum(rows)])
-                i = np.arange(rows.size)
-                rows = c[np.minimum(i + m + 1, rows.size)] - c[np.maximum(i - m, 0)] > 0
-                todo.append((k, (pairs[k][1], rows)))
+                todo.append((k, (pairs[k][1], _widen_rows(rows, m))))
             else:
                 todo.append((k, (pairs[k][1],)))
         for (k, _), right in zip(todo, self._map2(self.detector.detect, [a for _, a in todo])):
@@ -495,11 +486,12 @@ class Pipeline:
     def _affine(self, k: int, pose) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(A, t, A^-1) with world = A @ rect + t near pair k's camera at
         ``pose``: the exact chain's Jacobian by central differences over
-        +-AFFINE_STEP_M. Within 200 m of the camera it differs from the
-        exact chain by under 3 mm (the Earth's curvature, d^2 / 2R, and the
-        projection's scale change are second order), and costs a matrix
-        product instead of two pyproj transforms per call (20-40 ms per
-        frame set). Kept for the current frame set's poses only."""
+        +-AFFINE_STEP_M, the camera centre mapped exactly. With the Earth's
+        curvature put back in height (_curvature_m) it differs from the
+        exact chain by under 3 mm within 200 m (the projection's second-order
+        plan terms), and costs a matrix product instead of two pyproj
+        transforms per call (20-40 ms per frame set). Kept for the current
+        frame set's poses only."""
         key = (k, id(pose))
         hit = self._affines.get(key)
         if hit is not None and hit[0] is pose:
@@ -566,9 +558,9 @@ class Pipeline:
         rectified = self._rectify_pairs(fs, t)
         # The ground segmentation needs only the rectified ground image: it
         # runs on its own thread while the conductors are found.
-        classes = self._segment(rectified[self.config.ground_pair][0])
+        segmented = self._segment(rectified[self.config.ground_pair][0])
         lines = self._conductors(fs, rectified, t)
-        ground = self._ground_evidence(fs, rectified, lines, t, classes)
+        ground = self._ground_evidence(fs, rectified, lines, t, segmented)
         t0 = time.perf_counter()
         # Every matched ray proves free space up to its end.
         cond = lines["cond"]
@@ -897,7 +889,7 @@ class Pipeline:
         return keep
 
 
-RIVER_CLASS = 4                       # records.GROUND_CLASSES.index("river")
+RIVER_CLASS = GROUND_CLASSES.index("river")
 WATER_BIN_M = 1.0                     # plan bins of the bank level
 
 
@@ -965,13 +957,34 @@ def _in_mask(points_rect: np.ndarray, calib, mask: np.ndarray | None) -> np.ndar
     out = np.zeros(len(points_rect), bool)
     if mask is None or not len(points_rect):
         return out
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.rint(calib.focal_px * points_rect[:, 0] / points_rect[:, 2] + calib.cx_px)
-        v = np.rint(calib.focal_px * points_rect[:, 1] / points_rect[:, 2] + calib.cy_px)
+    u, v, _ = _project(points_rect, calib.focal_px, calib.cx_px, calib.cy_px, mask.shape)
+    u, v = np.rint(u), np.rint(v)
     h, w = mask.shape
-    ok = (points_rect[:, 2] > 0) & np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    ok = (points_rect[:, 2] > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)      # NaN compares False
     out[ok] = mask[v[ok].astype(np.intp), u[ok].astype(np.intp)]
     return out
+
+
+def _project(points_rect: np.ndarray, focal_px: float, cx_px: float, cy_px: float, shape):
+    """``(u, v, inside)``: the pinhole pixel coordinates (float, NaN or inf
+    where undefined) of rectified points (..., 3), and whether each lies in
+    front of the camera and inside an image of ``shape`` (H, W[, ...])."""
+    h, w = shape[:2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = focal_px * points_rect[..., 0] / points_rect[..., 2] + cx_px
+        v = focal_px * points_rect[..., 1] / points_rect[..., 2] + cy_px
+    inside = (points_rect[..., 2] > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    return u, v, inside
+
+
+def _widen_rows(rows: np.ndarray, margin: int) -> np.ndarray:
+    """(H,) bool ``rows`` widened by ``margin`` rows each way (a running count
+    over a (2 margin + 1)-row window)."""
+    if margin <= 0 or not rows.any():
+        return rows
+    c = np.concatenate([[0], np.cumsum(rows)])
+    i = np.arange(rows.size)
+    return c[np.minimum(i + margin + 1, rows.size)] - c[np.maximum(i - margin, 0)] > 0
 
 
 def _curvature_m(points_world: np.ndarray, origin_world: np.ndarray) -> np.ndarray:
@@ -1129,9 +1142,7 @@ def rays_on_both_sides(cells_rect: np.ndarray, up_rect: np.ndarray, rays_rect: n
     cover = np.zeros((h // g + 1, w // g + 1), bool)
 
     def pixels(p):
-        with np.errstate(invalid="ignore", divide="ignore"):
-            u, v = f * p[..., 0] / p[..., 2] + cx, f * p[..., 1] / p[..., 2] + cy
-        inside = (p[..., 2] > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        u, v, inside = _project(p, f, cx, cy, shape)
         return np.where(inside, u, 0).astype(np.int64) // g, np.where(inside, v, 0).astype(np.int64) // g, inside
 
     ru, rv, rin = pixels(rays_rect)

@@ -60,7 +60,6 @@ import dataclasses
 import functools
 import hashlib
 import math
-import queue
 import signal
 import sys
 import tempfile
@@ -287,6 +286,10 @@ class FrameQueue:
         with self._cond:
             self._finished = True
             self._cond.notify_all()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
 
     def close(self) -> int:
         """Stop both sides; returns how many items were still queued."""
@@ -674,48 +677,38 @@ class FlightRun:
         """The perception thread perceives frame set N+1 (and runs the
         corridor check) while this thread judges and commits N: the store,
         the engine and the tracker stay on this thread, in frame order. At
-        most one perceived frame set waits; at a stop or an error it is
-        still committed (nothing perceived is lost)."""
-        jobs: queue.Queue = queue.Queue(maxsize=1)
-        abort = threading.Event()
+        most one perceived frame set waits (a FrameQueue of one); at a stop,
+        or when the perception fails, what was perceived before is still
+        committed."""
+        jobs = FrameQueue(1, drop_oldest=False)
         stopped = []
-
-        def hand(item) -> None:
-            while not abort.is_set():
-                try:
-                    jobs.put(item, timeout=0.1)
-                    return
-                except queue.Full:
-                    continue
 
         def perceive() -> None:
             try:
-                while not abort.is_set():
+                while not jobs.closed:
                     if self.stop.is_set():
                         stopped.append(True)
                         return
                     item = self._next_frame()
                     if item is _END:
                         return
-                    if item is not None:
-                        hand(self._perceive_job(*item))
+                    if item is not None and not jobs.put(self._perceive_job(*item)):
+                        return                     # closed: the run has ended
             except BaseException as exc:           # raised again on this thread
-                hand(_Failed(exc))
+                jobs.put(_Failed(exc))
             finally:
-                hand(_END)
+                jobs.finish()
 
         worker = threading.Thread(target=perceive, name="perception", daemon=True)
         worker.start()
         try:
-            while True:
-                job = jobs.get()
-                if job is _END:
-                    break
+            while (job := jobs.get(timeout=0.1)) is not _END:
                 if isinstance(job, _Failed):
                     raise job.error
-                self._finish(job)
+                if job is not None:
+                    self._finish(job)
         finally:
-            abort.set()
+            jobs.close()                           # a perception waiting to hand over stops
             worker.join()
         if stopped:
             self.summary.interrupted = True
