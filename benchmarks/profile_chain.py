@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -42,6 +43,20 @@ def thread_kind(name: str) -> str:
     return "main" if "MainThread" in name else "other"
 
 
+def _function(frame: str) -> str:
+    """``func (path)`` of a py-spy frame ``func (path:line)``, the path from
+    the package folder on (line numbers dropped: one row per function)."""
+    m = re.match(r"(.*) \((.*?)(?::\d+)?\)$", frame)
+    if m is None:
+        return frame
+    path = m.group(2)
+    for p in OURS:
+        if p in path:
+            path = p + path.split(p, 1)[1]
+            break
+    return f"{m.group(1)} ({path})"
+
+
 def busy_samples(raw: Path) -> tuple[collections.Counter, collections.Counter]:
     """(samples per thread kind, samples per product function) of a py-spy
     raw file; idle samples left out."""
@@ -57,8 +72,7 @@ def busy_samples(raw: Path) -> tuple[collections.Counter, collections.Counter]:
         threads[thread_kind(frames[0])] += n
         ours = [f for f in frames[1:] if "site-packages" not in f and any(f"({p}" in f or f"/{p}" in f
                                                                        for p in OURS)]
-        name = ours[-1] if ours else frames[-1]
-        funcs[name.split(" (")[0] + " (" + name.split(" (")[-1].split(":")[0].split("/main/")[-1] + ")"] += n
+        funcs[_function(ours[-1] if ours else frames[-1])] += n
     return threads, funcs
 
 
