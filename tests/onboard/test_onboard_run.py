@@ -149,6 +149,8 @@ def test_unpaced_replay_processes_every_frame_set(tmp_path):
     s = run_flight(FLIGHT, tmp_path / "f.db", loops=3, queue_size=1, pipeline=p)
     assert s.frame_sets_read == s.judged == 3 * N_FLIGHT and s.dropped == 0
     assert len(set(p.seen)) == 3 * N_FLIGHT and p.seen == sorted(p.seen)
+    # the process's CPU over the run: some, and never more than its cores could give in its wall time
+    assert 0 < s.cpu_s <= (os.cpu_count() or 1) * s.wall_s + 0.5 and s.to_dict()["cpu_s"] == s.cpu_s
 
 
 def test_frame_set_n_plus_1_is_perceived_while_n_is_judged_and_the_store_is_the_same(tmp_path):
