@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
+import imagecodecs
 import numpy as np
 
 from clearance_engine.errors import RecordingError
@@ -253,7 +254,7 @@ def image_header(path: Path) -> tuple[str, tuple[int, int] | None] | None:
 
 
 def decode_image(path: Path, resolution: tuple[int, int]) -> tuple[np.ndarray | None, str | None]:
-    """cv2-decode one 8-bit image and check it against ``resolution`` (width, height).
+    """Decode one 8-bit image and check it against ``resolution`` (width, height).
 
     Returns ``(image, None)``, image (H, W, 3) uint8 BGR or (H, W) uint8, or
     ``(None, reason)``. BGRA is reduced to BGR (alpha has no meaning here).
@@ -270,7 +271,22 @@ def decode_image(path: Path, resolution: tuple[int, int]) -> tuple[np.ndarray | 
         return None, f"{fmt.upper()} header without an image size (corrupt); not decoded"
     if size != (w, h):
         return None, f"image is {size[0]}x{size[1]} ({fmt.upper()} header), calibration says {w}x{h}; not decoded"
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        return None, f"cannot read the image ({exc.strerror or exc})"
+    if fmt == "png" and len(data) > 25 and data[24] == 8 and data[25] in (0, 2):
+        # 8-bit gray or RGB, what recorders write: imagecodecs' libpng takes
+        # 2/3 of cv2's CPU per 1280x960 PNG and releases the GIL as cv2 does
+        # (the reader thread decodes beside the chain); pixels are identical.
+        try:
+            image = imagecodecs.png_decode(data)
+        except (RuntimeError, ValueError):
+            return None, "cannot decode the PNG (corrupt or truncated)"
+        if image.ndim == 3:
+            image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR, dst=image)
+    else:
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
         return None, "cv2 cannot decode the image (corrupt or not an image)"
     if image.dtype != np.uint8:

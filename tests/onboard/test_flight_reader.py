@@ -296,3 +296,25 @@ def test_jpeg_named_png_is_size_checked_from_its_header(flight_dir):
     ref.path.write_bytes(jpeg.tobytes())     # the right size: decoded although named .png
     image, reason = decode_image(ref.path, (W, H))
     assert reason is None and image.shape == (H, W, 3)
+
+
+def test_png_decodes_as_cv2_does_every_colour_type(tmp_path):
+    """8-bit gray and RGB go through imagecodecs, the rest through cv2: the
+    pixels (BGR order) are cv2's either way, and a truncated PNG is a reason."""
+    rng = np.random.default_rng(3)
+    bgr = rng.integers(0, 256, (H, W, 3), np.uint8)
+    cases = {"bgr": bgr, "gray": bgr[:, :, 1].copy(), "bgra": np.dstack([bgr, bgr[:, :, :1]]),
+             "gray16": bgr[:, :, 0].astype(np.uint16) * 257}
+    for name, pixels in cases.items():
+        path = tmp_path / f"{name}.png"
+        assert cv2.imwrite(str(path), pixels)
+        image, reason = decode_image(path, (W, H))
+        if name == "gray16":
+            assert image is None and reason == "image is uint16, expected 8-bit"
+            continue
+        assert reason is None
+        want = pixels[:, :, :3] if name == "bgra" else pixels
+        assert image.dtype == np.uint8 and np.array_equal(image, want), name
+    data = (tmp_path / "bgr.png").read_bytes()
+    (tmp_path / "cut.png").write_bytes(data[: len(data) // 2])
+    assert decode_image(tmp_path / "cut.png", (W, H)) == (None, "cannot decode the PNG (corrupt or truncated)")
