@@ -16,6 +16,7 @@ import logging
 import math
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import cv2
@@ -155,7 +156,13 @@ class PipelineConfig:
     water_bank_m: a ray ending on water (segmented river) is trusted no
     lower than the banks within this reach, and dropped where no bank is
     seen (water_from_banks: a reflection would read deep); 0: water as any
-    ground."""
+    ground;
+    library_threads: the most threads one OpenCV or BLAS call may use while
+    a run lasts (process-wide; library_threads() restores the defaults
+    after): the chain's own threads (reader, perception, pair, segment)
+    already keep two cores busy, and the libraries' extra workers only
+    spin and wait beside them (farmland survey s1, CPU per frame set 0.57-0.60 ->
+    0.47 s); 0: the libraries' defaults."""
 
     line_pairs: tuple[int, ...] = (0, 1)
     ground_pair: int = 1
@@ -194,6 +201,7 @@ class PipelineConfig:
     side_band_m: float = 16.0
     side_band_every: int = 5
     water_bank_m: float = 4.0
+    library_threads: int = 1
 
 
 # What perceive() returns: the one evidence record of a frame set
@@ -290,6 +298,24 @@ def _design_samples(corridor, step_m: float = 2.0) -> np.ndarray:
         pts = c.points_world(np.clip(s, 0.0, c.span_length_m))
         out.append(pts[np.isfinite(pts).all(axis=1)])
     return np.vstack(out) if out else np.empty((0, 3))
+
+
+@contextmanager
+def library_threads(n: int):
+    """At most ``n`` threads inside each OpenCV and BLAS (OpenBLAS, OpenMP)
+    call while the block runs, the previous limits after; ``n`` <= 0: no
+    change (PipelineConfig.library_threads says why)."""
+    if n <= 0:
+        yield
+        return
+    from threadpoolctl import threadpool_limits
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(n)
+    try:
+        with threadpool_limits(limits=n):
+            yield
+    finally:
+        cv2.setNumThreads(before)
 
 
 AFFINE_STEP_M = 50.0     # probe distance of the per-frame-set affine rect <-> world map

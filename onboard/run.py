@@ -92,7 +92,7 @@ from clearance_engine.rules import load_ruleset
 
 from .evidence import EvidenceCamera, EvidenceParams
 from .flight import open_flight
-from .pipeline import STAGES, Pipeline, PipelineConfig, StereoPairError
+from .pipeline import STAGES, Pipeline, PipelineConfig, StereoPairError, library_threads
 from .sources import RecordedFlightSource, SimSource
 
 # glibc mallopt parameters (malloc.h) and the values keep_heap_warm sets.
@@ -576,7 +576,9 @@ class FlightRun:
 
     def run(self) -> RunSummary:
         summary, status = self.summary, self.options.status
-        with stop_on_signals(self.stop, self._notify), FindingsStore(self.db_path) as store:
+        threads = getattr(self.options.config, "library_threads", 0)
+        with stop_on_signals(self.stop, self._notify), library_threads(threads), \
+                FindingsStore(self.db_path) as store:
             run_id = self._open(store)
             self.queue = FrameQueue(self.info.queue_size, drop_oldest=self.info.drop_stale)
             thread = threading.Thread(target=self._read, name="frame-reader", daemon=True)

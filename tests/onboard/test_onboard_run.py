@@ -219,6 +219,37 @@ class RingPerception(SlowPerception):
                          {st: 0.001 for st in STAGES}, 1)
 
 
+def test_a_run_limits_opencv_and_blas_to_library_threads_and_restores_them(tmp_path):
+    """Issue 22: inside a run each OpenCV and BLAS call gets one thread (the
+    chain's own threads fill the cores; the libraries' workers only spun);
+    after it the previous limits are back; library_threads 0 leaves them."""
+    import dataclasses
+
+    import cv2
+    from threadpoolctl import threadpool_info
+
+    from clearance_engine.geo.corridor import load_corridor
+    from clearance_engine.onboard.pipeline import PipelineConfig
+
+    seen = []
+
+    class Probe(RingPerception):
+        def perceive(self, fs):
+            seen.append((cv2.getNumThreads(), {i["num_threads"] for i in threadpool_info()}))
+            return super().perceive(fs)
+
+    corridor = load_corridor(FLIGHT / "corridor.yaml")
+    cv2.setNumThreads(2)
+    before = {i["num_threads"] for i in threadpool_info()}
+    run_flight(FLIGHT, tmp_path / "a.db", pipeline=Probe(corridor))
+    assert seen and all(s == (1, {1}) for s in seen)
+    assert cv2.getNumThreads() == 2 and {i["num_threads"] for i in threadpool_info()} == before
+    seen.clear()
+    defaults = RunOptions(config=dataclasses.replace(PipelineConfig(), library_threads=0))
+    run_flight(FLIGHT, tmp_path / "b.db", pipeline=Probe(corridor), options=defaults)
+    assert seen and all(s == (2, before) for s in seen)
+
+
 def test_the_judge_params_given_are_used_and_recorded(tmp_path):
     import dataclasses
 
