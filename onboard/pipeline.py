@@ -144,6 +144,13 @@ class PipelineConfig:
     profile's upper pair sees sky). Every full_search_every-th frame set
     each pair is searched whole, so a line off the design (a wrong corridor:
     the run's corridor check) is still seen; 0: always whole images;
+    line_search_tracked_m: after a frame set that measured conductors, the
+    design is moved by their median height off it and searched only this
+    far up and down: the measured offset already holds the sag error, and
+    line_search_rows_m around every design conductor also brings the
+    conductors stacked above and below into view (farmland survey s1: 782
+    of 960 rows of the lower image, its conductors in 31-274; the upper
+    image, which sees none, 550-630); 0: always line_search_rows_m;
     side_band_m / side_band_every: every side_band_every-th frame set (the
     first included; 0: never) the rest of the ground image is matched too and
     reduced to cells like the bands, and the cells out to side_band_m beyond
@@ -196,6 +203,7 @@ class PipelineConfig:
     column: ColumnParams = field(default_factory=lambda: ColumnParams(radius_m=0.75))
     conductor_fusion: FusionParams = field(default_factory=FusionParams)
     line_search_rows_m: float = 4.0
+    line_search_tracked_m: float = 1.5
     line_search_rows_px: int = 48
     full_search_every: int = 5
     side_band_m: float = 16.0
@@ -354,6 +362,7 @@ class Pipeline:
         self._design_samples = _design_samples(corridor)
         self._since_full: dict[int, int] = {}                 # pair -> frame sets since a whole search
         self._prev_rows: dict[int, np.ndarray] = {}           # pair -> (H,) bool, last centreline rows
+        self._design_dz_m: float | None = None                # last frame set's conductors: median height off design
         self._since_side: int | None = None                   # frame sets since the side band was matched
         self._outer_offset_m = _outer_offsets(corridor)
         self._affines: dict = {}                              # (pair, id(pose)) -> (pose, affine)
@@ -391,9 +400,12 @@ class Pipeline:
         self._since_full[k] = since + 1
         h, w = shape
         rows = np.zeros(h, bool)
-        pts = self._design_samples
+        pts, reach_m = self._design_samples, cfg.line_search_rows_m
+        if self._design_dz_m is not None and cfg.line_search_tracked_m > 0:
+            pts = pts + np.array([0.0, 0.0, self._design_dz_m])
+            reach_m = cfg.line_search_tracked_m
         if len(pts):
-            up = np.array([0.0, 0.0, cfg.line_search_rows_m])
+            up = np.array([0.0, 0.0, reach_m])
             pose, r = self._pose(fs, k), self.rect[k]
             rect = self.world_to_rect(k, pose, np.vstack([pts - up, pts + up]))
             lo, hi = rect[:len(pts)], rect[len(pts):]
@@ -457,6 +469,7 @@ class Pipeline:
         """What this pipeline remembers across frame sets (the conductor
         fusion), as plain data (clearance_engine.judging.engine.encode_state)."""
         return {"fusion": self.fusion.state(), "side_band": {"since": self._since_side},
+                "design_dz_m": self._design_dz_m,
                 "line_search": {str(k): {"since_full": self._since_full.get(k, 0),
                                          "rows": np.flatnonzero(self._prev_rows[k]).tolist()
                                          if k in self._prev_rows else None,
@@ -467,6 +480,8 @@ class Pipeline:
         self.fusion.restore(state["fusion"])
         self._since_side = state.get("side_band", {}).get("since")
         self._since_full, self._prev_rows = {}, {}
+        dz = state.get("design_dz_m")
+        self._design_dz_m = None if dz is None else float(dz)
         for key, v in state.get("line_search", {}).items():
             k = int(key)
             self._since_full[k] = int(v["since_full"])
@@ -639,6 +654,7 @@ class Pipeline:
             self._prev_rows[k] = np.asarray(detected[k][0][1]).any(axis=1)
         t["line_detection"] += time.perf_counter() - t0
         cond_world, cond_ids, lines_seen, line_prob, guide_world, not_measured = [], [], 0, {}, [], []
+        dz_m = []
         design_offset_m = math.nan
         for k in cfg.line_pairs:
             lr, rr = rectified[k]
@@ -665,6 +681,7 @@ class Pipeline:
                     # coarse lines (metres off in depth) steer the UAV; they do not measure
                     cond_world.append(world[fine])
                     cond_ids.append(match.conductor_id[fine])
+                    dz_m.append(match.dz_m[fine])
                     guide_world.append(world[ok & coarse[keep]])
                     lines_seen += len(np.unique(line_id[keep][ok]))
             why = not_measured_reason(cl_l, cl_r, keep, ok, fine)
@@ -672,6 +689,9 @@ class Pipeline:
                 not_measured.append(why)
         cond = np.vstack(cond_world) if cond_world else np.empty((0, 3))
         cond_id = np.concatenate(cond_ids) if cond_ids else np.empty(0, dtype=object)
+        dz_m = np.concatenate(dz_m) if dz_m else np.empty(0)
+        dz_m = dz_m[np.isfinite(dz_m)]
+        self._design_dz_m = float(np.median(dz_m)) if len(dz_m) else None
         t0 = time.perf_counter()
         cond, _ = self.fusion.fuse(int(fs.frame_ts_ns), cond, cond_id)
         t["line_3d"] += time.perf_counter() - t0
@@ -849,17 +869,17 @@ class Pipeline:
     def match_design(self, points_world: np.ndarray) -> "DesignMatch":
         """Each point against the corridor's design conductors of its span (one
         locate): plan distance to each, vertical distance to the nearest in
-        plan, and the id of the nearest in 3D within ``conductor_match_m``
-        (else None)."""
+        plan, height above the nearest in height of those near in plan, and
+        the id of the nearest in 3D within ``conductor_match_m`` (else None)."""
         n = len(points_world)
         conductors = self.corridor.conductors
         match = DesignMatch(np.full((n, len(conductors)), np.inf), np.full(n, np.inf),
-                            np.full(n, None, dtype=object), np.full(n, np.nan))
+                            np.full(n, None, dtype=object), np.full(n, np.nan), np.full(n, np.nan))
         if n == 0 or not conductors:
             return match
         where = self.corridor.locate(points_world)
         match.chainage_m[:] = where.chainage_m
-        best_plan, best_3d = np.full(n, np.inf), np.full(n, np.inf)
+        best_plan, best_3d, best_dz = np.full(n, np.inf), np.full(n, np.inf), np.full(n, np.inf)
         for k, c in enumerate(conductors):
             idx = np.flatnonzero(where.span_id == c.span_id)
             if idx.size == 0:
@@ -870,6 +890,9 @@ class Pipeline:
             nearer = np.isfinite(plan) & (plan < best_plan[idx])
             best_plan[idx[nearer]] = plan[nearer]
             match.vertical_m[idx[nearer]] = np.abs(delta[nearer, 2])
+            stacked = (plan <= self.config.line_plan_gate_m) & (np.abs(delta[:, 2]) < best_dz[idx])
+            best_dz[idx[stacked]] = np.abs(delta[stacked, 2])
+            match.dz_m[idx[stacked]] = -delta[stacked, 2]
             match.plan_by_conductor_m[idx, k] = np.where(np.isfinite(plan), plan, np.inf)
             d3 = np.linalg.norm(delta, axis=1)
             closer = np.isfinite(d3) & (d3 < best_3d[idx]) & (d3 <= self.config.conductor_match_m)
@@ -1236,7 +1259,9 @@ class DesignMatch:
     plan_by_conductor_m: (N, C) float64, m, plan distance to each of the
     corridor's C design conductors (inf where the point is off its span);
     plan_m / vertical_m: (N,) to the design conductor nearest in plan (inf
-    off every span); conductor_id: (N,) object, the conductor nearest in 3D
+    off every span); dz_m: (N,) the point's height above the design
+    conductor nearest in height of those within line_plan_gate_m in plan
+    (conductors stacked on one tower share a plan line; NaN: none); conductor_id: (N,) object, the conductor nearest in 3D
     within conductor_match_m, else None; chainage_m: (N,) along the point's
     span (NaN off every span)."""
 
@@ -1244,6 +1269,7 @@ class DesignMatch:
     vertical_m: np.ndarray
     conductor_id: np.ndarray
     chainage_m: np.ndarray
+    dz_m: np.ndarray
 
     @property
     def plan_m(self) -> np.ndarray:

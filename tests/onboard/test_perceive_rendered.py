@@ -31,11 +31,12 @@ def perceived(tmp_path_factory):
     finally:
         pipe.close()
     _, true_pts, _, _ = true_conductors(flight, corridor.to_world)
-    return out, true_pts
+    # the measured height off the design the next frame set's search band follows
+    return out, true_pts, pipe._design_dz_m
 
 
 def test_conductor_points_lie_on_the_true_conductors(perceived):
-    p, true_pts = perceived
+    p, true_pts, design_dz_m = perceived
     cond = p.conductor_points_world
     assert len(cond) >= 20
     nearest, dist = _nearest(cond, true_pts)
@@ -43,6 +44,9 @@ def test_conductor_points_lie_on_the_true_conductors(perceived):
     dz = cond[:, 2] - true_pts[nearest, 2]
     # per-line height errors of 0.05-0.1 m (RESULTS); the median over the frame set
     assert np.median(np.abs(dz)) < 0.15
+    # the rendered conductors hang as designed: the measured offset the next
+    # search band follows is near 0 (a phase 6.5 m away would read -6.5)
+    assert design_dz_m is not None and abs(design_dz_m) < 0.3
 
 
 def test_ramp_points_and_sparse_cells_are_seen_but_measure_no_height(perceived):
@@ -51,7 +55,7 @@ def test_ramp_points_and_sparse_cells_are_seen_but_measure_no_height(perceived):
     from cells holding enough measuring rays whose vertical stays in view,
     and the median of every sparser cell is handed over as unmeasured; the
     full cells whose rays came from one side go over as leaning."""
-    p, _ = perceived
+    p, _, _ = perceived
     cfg = PipelineConfig()
     ends, unmeasured, cells = p.ray_ends_world, p.unmeasured_points_world, p.ground_points_world
     assert len(ends) > 1000 and len(cells) > 100

@@ -268,7 +268,7 @@ def _fake_pipeline(detector, margin=3):
 
     pipe = object.__new__(Pipeline)
     pipe.config = PipelineConfig(right_rows_margin_px=margin)
-    pipe.detector, pipe._pool, pipe._since_side = detector, None, None
+    pipe.detector, pipe._pool, pipe._since_side, pipe._design_dz_m = detector, None, None, None
     pipe._detect_rows = "rows" in bk.abilities_of(bk.LINE_DETECTOR, detector)
     return pipe
 
@@ -456,12 +456,44 @@ def test_left_images_are_searched_whole_every_n_frame_sets_and_in_predicted_rows
     fresh.restore_state(state)
     assert fresh._since_full == pipe._since_full
     assert (fresh._prev_rows[0] == pipe._prev_rows[0]).all()
+    pipe._design_dz_m = 0.75
+    fresh.restore_state(pipe.state())
+    assert fresh._design_dz_m == 0.75
     # no prediction and nothing seen before: the pair is not searched
     pipe._prev_rows, pipe._since_full = {}, {0: 0}
     det.calls.clear()
     rows = pipe._search_rows(None, 0, (64, 48))
     out = pipe._detect_lines({0: (_image(True, 9), _image(True, 109))}, {0: rows})
     assert rows is not None and not rows.any() and det.calls == [] and not out[0][0][1].any()
+
+
+def test_after_a_measurement_the_search_band_follows_the_measured_sag_and_narrows():
+    """Issue 22: design conductor rows are searched line_search_rows_m up and
+    down until conductors are measured; then the design moved by their
+    median height off it, line_search_tracked_m up and down."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    pipe = _fake_pipeline(_FakeDetector(line_row=40), margin=3)
+    pipe.config = dataclasses.replace(pipe.config, full_search_every=100, line_search_rows_px=0,
+                                      line_search_rows_m=4.0, line_search_tracked_m=1.5)
+    # a conductor 20 m ahead at height 0; rectified y is down, depth is world y
+    pipe._design_samples = np.column_stack([np.linspace(-2, 2, 9), np.full(9, 20.0), np.zeros(9)])
+    pipe.rect = {0: SimpleNamespace(focal_px=100.0, cx_px=24.0, cy_px=32.0)}
+    pipe._pose = lambda fs, k: None
+    pipe.world_to_rect = lambda k, pose, p: np.column_stack([p[:, 0], -p[:, 2], p[:, 1]])
+    pipe._prev_rows = {}
+
+    def band(dz_m):
+        pipe._design_dz_m, pipe._since_full = dz_m, {0: 0}
+        rows = np.flatnonzero(pipe._search_rows(None, 0, (64, 48)))
+        return int(rows.min()), int(rows.max())
+
+    assert band(None) == (12, 52)              # 32 -+ 100 * 4 / 20
+    assert band(0.0) == (24, 40)               # 32 -+ 100 * 1.5 / 20, floor / ceil
+    assert band(1.0) == (19, 35)               # moved up by 100 * 1 / 20 rows
+    pipe.config = dataclasses.replace(pipe.config, line_search_tracked_m=0.0)
+    assert band(1.0) == (12, 52)               # 0: never narrowed
 
 
 def test_not_measured_reason_names_where_a_seen_line_was_lost():

@@ -65,3 +65,22 @@ def test_design_angle_of_a_line_on_its_conductor_is_zero(repo_root):
     pts = c.points_world(np.linspace(100.0, 110.0, 21))
     angle_deg, length_m = design_angle(pipe.corridor, pts, *_design(pipe, pts))
     assert angle_deg < 0.1 and abs(length_m - 10.0) < 0.2
+
+
+def test_dz_is_taken_from_the_stacked_conductor_nearest_in_height(repo_root):
+    """Issue 22's tracked search band reads each measured point's height off
+    the design conductor nearest in height among those near it in plan:
+    phases stacked on one tower share a plan line, so the one nearest in
+    plan can be a phase metres above (here the top phase, listed first)."""
+    pipe, top, _ = _setup(repo_root)
+    s = np.linspace(150.0, 154.0, 9)
+    low = next(o for o in pipe.corridor.conductors if o.span_id == top.span_id
+               and np.abs(o.points_world(s) - top.points_world(s))[:, :2].max() < 1e-6
+               and (top.points_world(s)[:, 2] - o.points_world(s)[:, 2]).min() > 10.0)
+    for sag_error_m in (-1.2, 0.0, 2.0):
+        pts = low.points_world(s) + [0.0, 0.0, sag_error_m]
+        match = Pipeline.match_design(pipe, pts)
+        assert np.allclose(match.dz_m, sag_error_m, atol=1e-6), sag_error_m
+        assert (match.vertical_m > 8.0).all()                 # nearest in plan: the top phase
+    far = low.points_world(s) + [40.0, 0.0, 0.0]              # off every conductor in plan
+    assert np.isnan(Pipeline.match_design(pipe, far).dz_m).all()
