@@ -67,6 +67,7 @@ from __future__ import annotations
 import functools
 import inspect
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -234,8 +235,13 @@ def _match_crop(gl: np.ndarray, gr: np.ndarray, p: _Params, pad_left: int, pad_r
     lp = cv2.copyMakeBorder(gl, 0, 0, pad_left, pad_right, cv2.BORDER_REPLICATE)
     rp = cv2.copyMakeBorder(gr, 0, 0, pad_left, pad_right, cv2.BORDER_REPLICATE)
     left_matcher, right_matcher = matchers if matchers is not None else _matchers(p)
-    dl16 = left_matcher.compute(lp, rp)
-    dr16 = right_matcher.compute(rp, lp)       # negative disparities of the right view
+    # The two views' matches are independent and release the GIL: the right
+    # one on a thread of its own halves this step's latency (the chain runs
+    # each OpenCV call on one thread: PipelineConfig.library_threads).
+    with ThreadPoolExecutor(1, thread_name_prefix="sgbm-right") as pool:
+        right = pool.submit(right_matcher.compute, rp, lp)
+        dl16 = left_matcher.compute(lp, rp)
+        dr16 = right.result()                  # negative disparities of the right view
 
     if speckle_area > 0:
         cv2.filterSpeckles(dl16, -_SUBPIX, speckle_area, int(round(p.speckle_range_px * _SUBPIX)))
