@@ -627,20 +627,24 @@ class Pipeline:
             side_labels=None if ground["side"] is None else ground["side"][1])
 
     def _rectify_pairs(self, fs: FrameSet, t: dict) -> dict:
-        """{pair: (left, right)} rectified; StereoPairError for a blank or swapped pair."""
-        cfg = self.config
-        rectified = {}
-        for k in sorted({*cfg.line_pairs, cfg.ground_pair}):
-            left, right = fs.images[2 * k], fs.images[2 * k + 1]
-            if left is None or right is None or self._pose(fs, k) is None:
+        """{pair: (left, right)} rectified, the pairs side by side (_map2);
+        StereoPairError for a blank or swapped pair (the first in pair order)."""
+        ks = sorted({*self.config.line_pairs, self.config.ground_pair})
+        for k in ks:
+            if fs.images[2 * k] is None or fs.images[2 * k + 1] is None or self._pose(fs, k) is None:
                 raise ClearanceError(f"pair {k}: missing image or pose")
-            t0 = time.perf_counter()
-            rectified[k] = self.rect[k].rectify(_bgr(left), _bgr(right))
-            t["rectify"] += time.perf_counter() - t0
-            problem = pair_problem(*rectified[k])
+
+        def one(k):
+            pair = self.rect[k].rectify(_bgr(fs.images[2 * k]), _bgr(fs.images[2 * k + 1]))
+            return pair, pair_problem(*pair)
+
+        t0 = time.perf_counter()
+        done = self._map2(one, [(k,) for k in ks])
+        t["rectify"] += time.perf_counter() - t0
+        for k, (_, problem) in zip(ks, done):
             if problem is not None:
                 raise StereoPairError(f"stereo pair: {problem} (pair {k}, cam{2 * k}/cam{2 * k + 1})")
-        return rectified
+        return {k: pair for k, (pair, _) in zip(ks, done)}
 
     def _conductors(self, fs: FrameSet, rectified: dict, t: dict) -> dict:
         """The conductor points (world) that measure, their design conductor
