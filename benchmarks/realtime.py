@@ -12,7 +12,7 @@ and the measurement count (accuracy must not move). Then, with --paced, each
 flight replayed at its recorded rate (5 Hz within a key frame, 3 s of
 flight between key frames): frame sets dropped.
 
-    .venv/bin/python benchmarks/realtime.py [--baseline REV] [--repeats 3] [--paced]
+    .venv/bin/python benchmarks/realtime.py [--baseline REV] [--repeats 3] [--paced] [--flights S:P:N ...]
 
 --baseline REV: a git revision; it is checked out into a temporary
 worktree and installed as a wheel into a temporary venv that borrows this
@@ -91,9 +91,9 @@ def median_of(runs: list[dict]) -> dict:
             "stages": {k: statistics.median(r["stages"][k] for r in runs) for k in runs[0]["stages"]}}
 
 
-def compare(exes: dict[str, Path], repeats: int, work: Path) -> dict:
+def compare(exes: dict[str, Path], repeats: int, work: Path, flights=FLIGHTS) -> dict:
     out = {}
-    for scene, profile, seed in FLIGHTS:
+    for scene, profile, seed in flights:
         flight = flight_path(scene, profile, seed)
         runs: dict[str, list[dict]] = {k: [] for k in exes}
         for i in range(repeats):
@@ -124,12 +124,12 @@ def print_table(results: dict, names: list[str]) -> None:
                               for n in names) for st in stages))
 
 
-def paced(exe: Path, work: Path) -> dict:
+def paced(exe: Path, work: Path, flights=FLIGHTS) -> dict:
     """Each flight replayed at its recorded rate (--paced): the upper pair at
     5 Hz for each key frame's two frame sets, 3 s of flight between key
     frames. Dropped frame sets and the processing time per flight."""
     out = {}
-    for scene, profile, seed in FLIGHTS:
+    for scene, profile, seed in flights:
         r = run_once(exe, flight_path(scene, profile, seed), work / f"paced-{scene}-{profile}.db", "--paced")
         out[f"{scene}:{profile}:{seed}"] = {"dropped": r["dropped"], "p95_s": r["p95_s"]}
     return out
@@ -141,7 +141,15 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--paced", action="store_true", help="also a paced 5 Hz replay (drops)")
     ap.add_argument("--json-out", type=Path)
+    ap.add_argument("--flights", nargs="+", metavar="SCENE:PROFILE:SEED",
+                    help="a subset (default: the six of the target)")
     args = ap.parse_args(argv)
+    flights = FLIGHTS
+    if args.flights:
+        try:
+            flights = [(sc, pr, int(sd)) for sc, pr, sd in (f.split(":") for f in args.flights)]
+        except ValueError:
+            ap.error("--flights takes SCENE:PROFILE:SEED, e.g. farmland:survey:1")
     here = Path(sys.executable).with_name("clearance")
     with tempfile.TemporaryDirectory(prefix="realtime-") as tmp:
         work = Path(tmp)
@@ -151,12 +159,12 @@ def main(argv=None) -> int:
                 exes["old"] = baseline_exe(args.baseline, work / "baseline")
             exes["new"] = here
             t0 = time.perf_counter()
-            results = compare(exes, args.repeats, work)
-            print(f"# {len(FLIGHTS)} flights x {args.repeats} runs per version, {time.perf_counter() - t0:.0f} s; "
+            results = compare(exes, args.repeats, work, flights)
+            print(f"# {len(flights)} flights x {args.repeats} runs per version, {time.perf_counter() - t0:.0f} s; "
                   f"{os.cpu_count()} CPUs; target <= {TARGET_S} s per frame set, p95 <= {TARGET_P95_S} s")
             print_table(results, list(exes))
             if args.paced:
-                p = paced(here, work)
+                p = paced(here, work, flights)
                 results["paced"] = p
                 print("\npaced at the recorded rate (12 frame sets each): " + ", ".join(
                     f"{k} {v['dropped']} dropped (p95 {v['p95_s']:.3f} s)" for k, v in p.items()))

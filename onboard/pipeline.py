@@ -465,6 +465,24 @@ class Pipeline:
             return np.zeros((h, w), np.float32), np.zeros((h, w), bool)
         return self.detector.detect(image, rows)
 
+    def warm_up(self) -> None:
+        """Each stage once on blank images of the rig's size, before the first
+        frame set (the runner calls it while its reader decodes that one):
+        first calls pay for OpenCV's and numpy's one-off set-up, which made
+        the first frame set 2-3x slower than the rest and set the p95
+        latency of a short flight. Measures nothing; a backend that refuses
+        blank images is simply not warmed."""
+        k = self.config.ground_pair
+        w, h = self.rect[k].size
+        blank = np.zeros((h, w, 3), np.uint8)
+        try:
+            left, right = self.rect[k].rectify(blank, blank)
+            classes = self._segment(left)
+            self._both(self.detector.detect, (left,), (right,))
+            self._ground(k, left, right, classes.result()[0], np.ones((h, w), bool))
+        except ClearanceError as exc:
+            log.debug("warm-up stopped: %s", exc)
+
     def state(self) -> dict:
         """What this pipeline remembers across frame sets (the conductor
         fusion), as plain data (clearance_engine.judging.engine.encode_state)."""

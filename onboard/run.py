@@ -585,6 +585,9 @@ class FlightRun:
             error = None
             try:
                 thread.start()
+                warm_up = getattr(self.pipeline, "warm_up", None)
+                if warm_up is not None:
+                    warm_up()              # while the reader decodes the first frame set
                 self._loop()
             except BaseException as exc:
                 error = exc

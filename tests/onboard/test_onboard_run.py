@@ -549,3 +549,41 @@ def test_summary_counts_frame_sets_with_a_line_seen_and_not_measured(tmp_path):
     with redirect_stdout(out):
         _print_summary(s)
     assert f"lines seen, not measured (frame sets): no line in the right image {N_FLIGHT}" in out.getvalue()
+
+
+
+def test_the_runner_warms_the_pipeline_up_before_the_first_frame_set_and_it_keeps_no_state(tmp_path):
+    """Issue 22: first calls pay for OpenCV's one-off set-up, so the runner
+    has the pipeline run each stage once on blank images while the reader
+    decodes the first frame set; that leaves the pipeline's state as it was."""
+    from clearance_engine.geo.corridor import load_corridor
+    from clearance_engine.judging.engine import encode_state
+    from clearance_engine.onboard.pipeline import Pipeline
+    from clearance_engine.onboard.run import build_registry
+
+    corridor = load_corridor(FLIGHT / "corridor.yaml")
+    events = []
+
+    class Warmed(RingPerception):
+        def warm_up(self):
+            events.append("warm")
+
+        def perceive(self, fs):
+            events.append("perceive")
+            return super().perceive(fs)
+
+    run_flight(FLIGHT, tmp_path / "a.db", pipeline=Warmed(corridor))
+    assert events == ["warm"] + ["perceive"] * N_FLIGHT
+    source = RecordedFlightSource(FLIGHT)
+    pipe = Pipeline(source.rig, corridor, registry=build_registry())
+    try:
+        calls = []
+        detect = pipe.detector.detect
+        pipe.detector.detect = lambda image, *a: calls.append(image.shape) or detect(image, *a)
+        before = encode_state(pipe.state())
+        pipe.warm_up()
+        assert encode_state(pipe.state()) == before
+        w, h = source.rig.cameras[2].resolution
+        assert calls == [(h, w, 3)] * 2                  # both images of the ground pair
+    finally:
+        pipe.close()
