@@ -3,7 +3,7 @@ every thread, on three recorded flights, one per scene (survey profile, 12
 frame sets, 1280x960, from the flight cache as benchmarks/realtime.py
 renders them).
 
-    .venv/bin/python benchmarks/profile_chain.py [--flights farmland:survey:1 ...] [--top 12] [--rate 200]
+    .venv/bin/python benchmarks/profile_chain.py [--flights farmland:survey:1 ...] [--top 12] [--rate 200] [--threads]
 
 Runs ``clearance onboard run --source FLIGHT --json`` under ``py-spy record
 --threads --format raw`` (samples of every Python thread; a thread waiting
@@ -37,7 +37,7 @@ IDLE = ("wait (threading.py", "_wait_for_tstate_lock", "get (queue.py", "acquire
 
 
 def thread_kind(name: str) -> str:
-    for kind in ("frame-reader", "perception", "pair", "segment"):
+    for kind in ("frame-reader", "perception", "pair", "segment", "sgbm-right"):
         if kind in name:
             return kind
     return "main" if "MainThread" in name else "other"
@@ -105,15 +105,75 @@ def profile(spec: str, top: int, rate: int, work: Path) -> None:
         print(f"| `{name}` | {v / total:.0%} |")
 
 
+def thread_cpu(spec: str) -> None:
+    """CPU per frame set of each thread (ms), read from /proc/self/task while
+    one replay runs in this process (not under py-spy): the kernel's own
+    account, where py-spy counts a runnable thread waiting for a core as
+    busy. Threads outside Python (OpenCV, BLAS pools) are "native"."""
+    import os
+    import threading
+    import time
+
+    from benchmarks.realtime import flight_path
+    from clearance_engine.onboard.run import run_flight
+
+    scene, profile_name, seed = spec.split(":")
+    flight = flight_path(scene, profile_name, int(seed))
+    tick = os.sysconf("SC_CLK_TCK")
+
+    def cpu_by_tid() -> dict[str, float]:
+        out = {}
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                stat = Path(f"/proc/self/task/{tid}/stat").read_text()
+            except OSError:
+                continue
+            fields = stat[stat.rindex(")") + 2:].split()
+            out[tid] = (int(fields[11]) + int(fields[12])) / tick      # utime + stime
+        return out
+
+    seen: dict[str, tuple[str, float]] = {}
+    stop = threading.Event()
+
+    def sample():
+        while not stop.is_set():
+            names = {str(t.native_id): thread_kind(t.name) for t in threading.enumerate()}
+            for tid, cpu in cpu_by_tid().items():
+                kind = names.get(tid, seen.get(tid, ("native",))[0])
+                seen[tid] = (kind, max(cpu, seen.get(tid, (kind, 0.0))[1]))
+            time.sleep(0.02)
+
+    base = cpu_by_tid()
+    sampler = threading.Thread(target=sample, name="sampler", daemon=True)
+    sampler.start()
+    with tempfile.TemporaryDirectory(prefix="threads-") as tmp:
+        s = run_flight(flight, Path(tmp) / "t.db")
+    stop.set()
+    sampler.join()
+    per: collections.Counter = collections.Counter()
+    for tid, (kind, cpu) in seen.items():
+        per[kind] += cpu - base.get(tid, 0.0)
+    per.pop("other", None)                   # the sampler itself
+    n = max(1, s.judged)
+    print(f"\n{spec}: CPU per frame set by thread (ms, /proc): " + ", ".join(
+        f"{k} {1000 * v / n:.0f}" for k, v in per.most_common() if v > 0)
+        + f"; wall {s.wall_s / n:.3f} s/fs")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--flights", nargs="+", default=list(DEFAULT), metavar="SCENE:PROFILE:SEED")
     ap.add_argument("--top", type=int, default=12)
     ap.add_argument("--rate", type=int, default=200, help="samples per second per thread")
+    ap.add_argument("--threads", action="store_true",
+                    help="only each thread's CPU per frame set (from /proc, no py-spy)")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="profile-") as tmp:
         for spec in args.flights:
-            profile(spec, args.top, args.rate, Path(tmp))
+            if args.threads:
+                thread_cpu(spec)
+            else:
+                profile(spec, args.top, args.rate, Path(tmp))
     return 0
 
 
