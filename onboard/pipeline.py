@@ -239,8 +239,9 @@ SWAP_COST_RATIO = 0.8
 def pair_problem(left_rect: np.ndarray, right_rect: np.ndarray) -> str | None:
     """Why a rectified pair (H, W[, 3]) uint8 cannot be matched, or None."""
     for name, img in (("left", left_rect), ("right", right_rect)):
-        if int(np.ptp(img)) <= BLANK_RANGE_LEVELS:
-            return f"{name} image blank (constant grey level {int(np.min(img))})"
+        lo, hi, _, _ = cv2.minMaxLoc(img.reshape(img.shape[0], -1))      # every channel, one pass
+        if int(hi - lo) <= BLANK_RANGE_LEVELS:
+            return f"{name} image blank (constant grey level {int(lo)})"
     gl, gr = (cv2.cvtColor(i, cv2.COLOR_BGR2GRAY) if i.ndim == 3 else i for i in (left_rect, right_rect))
     h, w = gl.shape
     if w > SWAP_WIDTH_PX:
@@ -251,10 +252,11 @@ def pair_problem(left_rect: np.ndarray, right_rect: np.ndarray) -> str | None:
     d_max = min(SWAP_MAX_SHIFT_PX, gl.shape[1] // 4)
     if d_max < 1:
         return None
-    a = gl[:, d_max:gl.shape[1] - d_max]
-    # cost[d]: the left pixel x against the right one at x - d (disparity d)
-    cost = np.array([float(np.mean(np.abs(a - gr[:, d_max - d:gr.shape[1] - d_max - d])))
-                     for d in range(-d_max, d_max + 1)])
+    a = np.ascontiguousarray(gl[:, d_max:gl.shape[1] - d_max])
+    # cost[d]: the left pixel x against the right one at x - d (disparity d),
+    # mean absolute difference (cv2's L1 norm sums in float64, in one pass)
+    cost = np.array([cv2.norm(a, np.ascontiguousarray(gr[:, d_max - d:gr.shape[1] - d_max - d]), cv2.NORM_L1)
+                     for d in range(-d_max, d_max + 1)]) / a.size
     best = int(np.argmin(cost)) - d_max
     c = cost[best + d_max]
     if best < 0 and c < SWAP_COST_RATIO * cost[d_max - best] and c < SWAP_COST_RATIO * cost[d_max]:
