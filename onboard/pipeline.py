@@ -141,9 +141,10 @@ class PipelineConfig:
     where a design conductor (moved up and down by line_search_rows_m: sag
     and pose errors) or the previous frame set's centrelines lie, widened by
     line_search_rows_px; a pair with neither is not searched (the survey
-    profile's upper pair sees sky). Every full_search_every-th frame set
-    each pair is searched whole, so a line off the design (a wrong corridor:
-    the run's corridor check) is still seen; 0: always whole images;
+    profile's upper pair sees sky). The first frame set and then every
+    full_search_every-th (half a period after the side band's) each pair is
+    searched whole, so a line off the design (a wrong corridor: the run's
+    corridor check) is still seen; 0: always whole images;
     line_search_tracked_m: after a frame set that measured conductors, the
     design is moved by their median height off it and searched only this
     far up and down: the measured offset already holds the sag error, and
@@ -395,9 +396,12 @@ class Pipeline:
         cfg = self.config
         if cfg.full_search_every <= 0 or not self._detect_rows:
             return None
-        since = self._since_full.get(k, cfg.full_search_every)
-        if since + 1 >= cfg.full_search_every:
-            self._since_full[k] = 0
+        since = self._since_full.get(k)
+        if since is None or since + 1 >= cfg.full_search_every:
+            # after the first frame set's, the whole searches fall half a
+            # period after the side band's (_side_due): the two heaviest
+            # steps of a frame set do not meet again (p95 latency)
+            self._since_full[k] = cfg.full_search_every // 2 if since is None else 0
             return None
         self._since_full[k] = since + 1
         h, w = shape

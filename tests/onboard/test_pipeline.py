@@ -444,8 +444,10 @@ def test_left_images_are_searched_whole_every_n_frame_sets_and_in_predicted_rows
         seen.append(None if rows is None else np.flatnonzero(rows).tolist())
         if rows is not None:
             assert left and left[0] is rows                         # the left image got the rows
-    assert seen[0] is None and seen[3] is None                      # whole searches: 1st and 4th
-    assert seen[1] == seen[2] == list(range(35, 46))                # last centreline row 40 +- 5
+    # whole searches: the 1st, then every 3rd from half a period on (3 // 2:
+    # the 3rd, 6th), off the side band's frame sets (1st, 4th)
+    assert [r is None for r in seen] == [True, False, True, False, False, True]
+    assert seen[1] == seen[3] == list(range(35, 46))                # last centreline row 40 +- 5
     # the state round-trips what the next frame set depends on
     pipe.fusion = type("F", (), {"state": lambda self: {}, "restore": lambda self, s: None})()
     state = pipe.state()
@@ -465,6 +467,19 @@ def test_left_images_are_searched_whole_every_n_frame_sets_and_in_predicted_rows
     rows = pipe._search_rows(None, 0, (64, 48))
     out = pipe._detect_lines({0: (_image(True, 9), _image(True, 109))}, {0: rows})
     assert rows is not None and not rows.any() and det.calls == [] and not out[0][0][1].any()
+
+
+def test_whole_line_searches_and_side_bands_meet_only_on_the_first_frame_set():
+    """Issue 22 (p95 latency): with the defaults (both every 5th) the two
+    heaviest steps of a frame set fall on different frame sets after the first."""
+    pipe = _fake_pipeline(_FakeDetector(line_row=40))
+    pipe._design_samples, pipe._since_full, pipe._prev_rows = np.empty((0, 3)), {}, {}
+    whole, side = [], []
+    for _ in range(16):
+        whole.append(pipe._search_rows(None, 0, (64, 48)) is None)
+        side.append(pipe._side_due())
+    assert np.flatnonzero(whole).tolist() == [0, 3, 8, 13]
+    assert np.flatnonzero(side).tolist() == [0, 5, 10, 15]
 
 
 def test_after_a_measurement_the_search_band_follows_the_measured_sag_and_narrows():
