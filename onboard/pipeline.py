@@ -313,7 +313,7 @@ def _design_samples(corridor, step_m: float = 2.0) -> np.ndarray:
 
 @contextmanager
 def library_threads(n: int):
-    """At most ``n`` threads inside each OpenCV and BLAS (OpenBLAS, OpenMP)
+    """At most ``n`` threads inside each OpenCV and BLAS (numpy's OpenBLAS)
     call while the block runs, the previous limits after; ``n`` <= 0: no
     change (PipelineConfig.library_threads says why)."""
     if n <= 0:
@@ -323,7 +323,7 @@ def library_threads(n: int):
     before = cv2.getNumThreads()
     cv2.setNumThreads(n)
     try:
-        with threadpool_limits(limits=n):
+        with threadpool_limits(limits=n, user_api="blas"):     # global, unlike OpenMP's per-thread limit
             yield
     finally:
         cv2.setNumThreads(before)

@@ -235,15 +235,18 @@ def test_a_run_limits_opencv_and_blas_to_library_threads_and_restores_them(tmp_p
 
     class Probe(RingPerception):
         def perceive(self, fs):
-            seen.append((cv2.getNumThreads(), {i["num_threads"] for i in threadpool_info()}))
+            seen.append((cv2.getNumThreads(), blas()))
             return super().perceive(fs)
+
+    def blas():
+        return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
 
     corridor = load_corridor(FLIGHT / "corridor.yaml")
     cv2.setNumThreads(2)
-    before = {i["num_threads"] for i in threadpool_info()}
+    before = blas()
     run_flight(FLIGHT, tmp_path / "a.db", pipeline=Probe(corridor))
     assert seen and all(s == (1, {1}) for s in seen)
-    assert cv2.getNumThreads() == 2 and {i["num_threads"] for i in threadpool_info()} == before
+    assert cv2.getNumThreads() == 2 and blas() == before
     seen.clear()
     defaults = RunOptions(config=dataclasses.replace(PipelineConfig(), library_threads=0))
     run_flight(FLIGHT, tmp_path / "b.db", pipeline=Probe(corridor), options=defaults)
