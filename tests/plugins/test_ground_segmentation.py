@@ -141,8 +141,11 @@ def test_training_is_deterministic_and_learns(synthetic_holdout):
     # 900 cells are one Adam step an epoch: 36 features need 200 of them (80 underfit: 0.45-0.86)
     p1 = seg_train.train(data, hidden=8, per_class=150, epochs=200, seed=3, log=lambda *_: None)
     p2 = seg_train.train(data, hidden=8, per_class=150, epochs=200, seed=3, log=lambda *_: None)
-    np.testing.assert_array_equal(p1.w1, p2.w1)
-    np.testing.assert_array_equal(p1.w2, p2.w2)
+    # the same to float32 rounding: OpenCV's SIMD kernels (cv2.magnitude in the
+    # gradient features) round the last bit by the buffers' memory alignment,
+    # which differs from call to call (seen: 6e-8 in w1, one run in three)
+    np.testing.assert_allclose(p1.w1, p2.w1, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(p1.w2, p2.w2, rtol=0, atol=1e-5)
     s = score((t, gs.ClassicalGroundSegmenter(p1).segment(img)) for _, img, t in synthetic_holdout[:2])
     assert s.accuracy > 0.7
     assert p1.n_features == len(gs.FEATURE_NAMES)
