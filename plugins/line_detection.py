@@ -23,24 +23,37 @@ Built for what a conductor looks like in a UAV photo, not for edges:
    metal, so against foliage or soil of similar brightness they are still
    a low-chroma line; per pixel the stronger of the two responses is kept.
 4. **Centrelines.** Non-maximum suppression across the ridge direction and
-   a minimum response (``contrast``) give 1-px ridge pixels.
+   a minimum response give 1-px ridge pixels: ``contrast``, or for a thin
+   scale (at most ``grow_max_sigma_px``) ``SEED_SNR`` x the local mean
+   response, at least ``SEED_FLOOR`` (camera effects leave a thin
+   conductor at 2-3 gray levels, under ``contrast``, on plain ground and
+   stubble alike).
 5. **Grouping.** Probabilistic Hough per orientation bin (only ridge pixels
    whose own direction agrees with the bin vote, so clutter of random
    orientation cannot line up by chance) finds near-straight segments;
    collinear segments (angle and offset within a conductor width) are
    merged; the ridge pixels along a merged line (same direction, within the
    offset) are fitted with a quadratic across it (a sagging span). Its width
-   is the half-maximum width of its median cross profile.
+   is the half-maximum width of its median cross profile, at most
+   ``HW_PER_SIGMA`` x its ridge scale (crop rows spoil the profile).
    **Following.** Blur, JPEG and noise halve a thin conductor's ridge
    response, so over texture its ridge pixels (above ``contrast``) break up
    and the Hough extent is a fragment. A thin line (median ridge scale at
    most ``grow_max_sigma_px``: wide crop rows are not followed) is followed
    on the dense response along its curve, continued straight: a step
    counts where the response within 1 px exceeds ``grow_snr`` x the mean
-   response of its flanks (4-8 px off: the local texture level) and
-   ``GROW_FLOOR``; the line grows over such steps while half of a window
+   response of its quieter flank (4-8 px off: the local texture level; a
+   crop row beside it raises one side) and ``GROW_FLOOR``; the line grows over such steps while half of a window
    supports it, bridging ``max_gap``, and is refitted (a second pass along
    the refitted curve where the first grew and did not reach the border).
+   **Siblings.** Conductors of a span run side by side: the mean response
+   along the longest followed line's curve, shifted across the image,
+   peaks at each neighbour whose ridge pixels never made a Hough segment;
+   a peak over ``SIB_SNR`` x the profile's median is followed from the
+   shifted curve and kept if it beats its flanks (``grow_snr``), has at
+   least ``SIB_REL`` of the template's response (same cable, same range)
+   and evidence along ``SIB_COVER`` of the curve (it runs as far as its
+   neighbour does).
 6. **Clutter rejection.** Confidence = min(L, 1) with L = supported length /
    (``full_length`` x diagonal) (conductors cross much of the frame, clutter
    is short) x ``1 - exp(-(median response / contrast_ref) sqrt(L))`` (the
@@ -49,10 +62,10 @@ Built for what a conductor looks like in a UAV photo, not for edges:
    crosses the whole frame, as against the ground in the lower pair, does
    not) x a Gaussian in the angle to the dominant direction of the long
    lines (``parallel_deg``: conductors run nearly parallel). The contrast
-   term takes the larger of A / ``contrast_ref`` (fixed gray levels) and,
-   for a followed line, its response over its flanks' level (+
-   ``SNR_FLOOR``) / ``snr_ref``: a faint conductor on plain ground is sure,
-   the same ridge inside texture as strong as itself is not. A weaker line
+   term is A / ``contrast_ref`` (fixed gray levels), or for a followed line
+   its response over its flanks' level (+ ``SNR_FLOOR``) / ``snr_ref``: a
+   faint conductor on plain ground is sure, the same ridge inside texture
+   as strong as itself is not (nor a roof edge of fair contrast). A weaker line
    parallel to a stronger one inside its band over most
    (``DUPLICATE_OVERLAP_PCT``) of their overlap is dropped (the same
    conductor seen twice; a 2-conductor bundle seen nearly end-on, a few px
@@ -94,6 +107,12 @@ croprows-parallel's precision fell to 0.66); snr_ref 0 / 12 / 8 / 5 / 3:
 (ODS-F PLDU / PLDM 0.781 / 0.974 before, 0.792 / 0.982 after); with the
 median-offset duplicate rule, followed lines took PLDM to 0.972 (two
 converging conductors taken for one), hence the 80 % rule.
+Seeding, the quieter flank, GROW_FLOOR 2 -> 0.5, siblings and the width
+bound (session 17) were chosen the same way (10 families): pooled recall
+0.902 -> 0.993, precision 1.000; SEED_SNR 5 / 5.5 / 6 / 6.5 / 7: 0.986 /
+0.986 / 0.993 / 0.983 / 0.981 (stubble 0.89-0.97, precision 1.000 once
+siblings need SIB_COVER; before that 6.5 took crop rows to 0.93). PLD-UAV
+checked it only: ODS-F PLDU / PLDM 0.792 / 0.982 -> 0.808 / 0.987.
 """
 from __future__ import annotations
 
@@ -109,6 +128,19 @@ from clearance_engine.evaluation.metrics_detection import thin
 from clearance_engine.hookspecs import hookimpl
 
 REF_DIAG_PX = 649.0     # diagonal of a 540x360 PLD-UAV photo: the unit of the px values below
+# Seeding (issue 21): camera effects leave a thin conductor at 2-3 gray levels
+# of ridge response, under ``contrast``, over plain ground as over stubble.
+SEED_SNR = 6.0     # a thin-scale ridge pixel counts above this x the local mean response ...
+SEED_BOX = 8.0     # ... (box of 2 x this px, x k) ...
+SEED_FLOOR = 2.0   # ... and this many gray levels (``contrast`` where the texture is strong)
+# Siblings: conductors of a span run side by side; one followed line finds the others.
+SIB_SNR = 2.0      # a sibling's mean response along the template over the profile's median (0: off)
+SIB_REL = 0.25     # ... and at least this share of the template's response (same cable, same range)
+SIB_MAX = 6        # most siblings followed per image
+SIB_STEP = 4.0     # px between the samples along the template
+SIB_COVER = 0.8    # a sibling has evidence along this share of the template's curve shifted onto it
+SIB_MIN_OFFSET = 4.0  # px (x k): nearer than this (or inside a sure line's band) is not a sibling
+HW_PER_SIGMA = 2.0    # half width at most this x the line's ridge scale (crop rows spoil its profile)
 HALF_RES_SIGMA_PX = 2.2  # ridge scales above this (px) are filtered at half resolution
 
 
@@ -574,7 +606,7 @@ GROW_PASSES = 2          # grow, refit, grow again along the refitted curve
 GROW_ON = (-1.0, -0.5, 0.0, 0.5, 1.0)   # px (x k) across the curve: on the line ...
 GROW_FLANK = (4.0, 5.0, 6.0, 7.0, 8.0)  # ... and its flanks, each side
 SNR_FLOOR = 0.5          # gray levels added to the flanks' level: plain ground is not noise-free
-GROW_FLOOR = 2.0         # gray levels: the least response a followed step has
+GROW_FLOOR = 0.5         # gray levels: the least response a followed step has
 GROW_DENSITY = 0.5       # share of supported steps within a window that extends a line
 
 
@@ -639,7 +671,11 @@ def _grow(resp, c, u, nrm, s_n, t_n, coef, diag, k, p):
         n_on = on.size
         r_on = smp[:n_on].max(0)
         t_on = tc + on[np.argmax(smp[:n_on], axis=0)]
-        bg = _moving_mean(smp[n_on:].mean(0), win)
+        # the quieter flank: a crop row or roof edge beside a conductor
+        # raises one side only
+        nf = fl.size
+        bg = np.minimum(_moving_mean(smp[n_on:n_on + nf].mean(0), win),
+                        _moving_mean(smp[n_on + nf:].mean(0), win))
         sup = inside & (r_on > np.maximum(GROW_FLOOR, p.grow_snr * bg))
         ok = sup & (_moving_mean(sup.astype(np.float64), win) >= GROW_DENSITY)
         ia0 = int(np.searchsorted(ss, a_s))
@@ -659,8 +695,8 @@ def _grow(resp, c, u, nrm, s_n, t_n, coef, diag, k, p):
             break                   # not grown, or across the whole image: no further to go
     on_line = sup & span
     level = float(np.mean(smp[n_on:][:, span & inside])) if (span & inside).any() else 0.0
-    snr = float(np.median(r_on[on_line])) / (level + SNR_FLOOR) if on_line.any() else 0.0
-    return s_all, coef, snr
+    r_med = float(np.median(r_on[on_line])) if on_line.any() else 0.0
+    return s_all, coef, r_med / (level + SNR_FLOOR), r_med
 
 
 DUPLICATE_OVERLAP_PCT = 80.0  # % of the overlap within reach that makes a line a duplicate
@@ -871,17 +907,100 @@ class ClassicalLineDetector:
             rc.response *= coherence(chroma, p.coherence_px * k)
             resp = cv2.max(rd.response, rc.response)
         # directions only where a ridge can be (sparse: most pixels are below)
-        ys, xs = _nonzero(cv2.compare(resp, float(p.contrast), cv2.CMP_GT))
+        if SEED_SNR > 0:
+            r = 2 * int(round(SEED_BOX * k)) + 1
+            thr = cv2.blur(resp, (r, r))
+            thr *= np.float32(SEED_SNR)
+            thr = np.clip(thr, SEED_FLOOR, float(p.contrast), out=thr)
+            ys, xs = _nonzero(cv2.compare(resp, thr, cv2.CMP_GT))
+        else:
+            ys, xs = _nonzero(cv2.compare(resp, float(p.contrast), cv2.CMP_GT))
         hxx, hxy, hyy, sig = rd.at(ys, xs)
         if rc is not None:
             sel = np.nonzero(rc.response[ys, xs] > rd.response[ys, xs])[0]
             for dst, v in zip((hxx, hxy, hyy, sig), rc.at(ys[sel], xs[sel])):
                 dst[sel] = v
+        if SEED_SNR > 0:
+            # only thin lines are seeded below ``contrast``
+            keep = (sig <= p.grow_max_sigma_px * k * 1.001) | (resp[ys, xs] > p.contrast)
+            ys, xs, hxx, hxy, hyy, sig = ys[keep], xs[keep], hxx[keep], hxy[keep], hyy[keep], sig[keep]
         normal_c = hessian_normal(hxx, hxy, hyy)
         ok = _nms_sparse(resp, ys, xs, normal_c, 2.0 * sig)
         ys, xs = ys[ok], xs[ok]
         dirs = np.mod(normal_c[ok] + np.pi / 2, np.pi)
         return gray, resp, ys, xs, dirs, sig[ok]
+
+    def _candidate(self, gray, c, u, nrm, s_n, coef, ang, contrast, snr, sig_med, diag, k):
+        """``(length fraction, polyline, half width, angle, contrast, snr)`` of
+        the line along ``coef`` over the positions ``s_n`` with evidence."""
+        p = self.params
+        support = np.unique(np.rint(s_n)).size          # px of length with ridge evidence
+        ss = np.linspace(s_n.min(), s_n.max(), max(int(np.ptp(s_n) / 4) + 2, 2))
+        tt = np.polyval(coef, ss)
+        poly = c + ss[:, None] * u + tt[:, None] * nrm
+        hw = profile_half_width(gray, poly, p.max_half_width_px * k)
+        if HW_PER_SIGMA > 0:
+            hw = min(hw, HW_PER_SIGMA * sig_med * k)
+        return support / diag, poly, hw, ang, contrast, snr
+
+    def _siblings(self, resp, gray, template, cands, diag, k):
+        """Conductors parallel to a followed line whose own ridge pixels never
+        made a Hough segment: the mean response along the template's curve,
+        shifted across, peaks where another conductor runs beside it; each
+        peak well above that profile's median is followed (:func:`_grow`)
+        from the shifted curve and judged like any followed line."""
+        p = self.params
+        H, W = resp.shape
+        _, c, u, nrm, s_n, coef, sig_med, r_med = template
+        ss = np.arange(s_n.min(), s_n.max() + 1.0, SIB_STEP)
+        tc = np.polyval(coef, ss)
+        # offsets that keep some of the curve in the image
+        t_img = (np.array([[0, 0], [W - 1, 0], [0, H - 1], [W - 1, H - 1]], float) - c) @ nrm
+        offs = np.arange(math.floor(t_img.min() - tc.max()), math.ceil(t_img.max() - tc.min()) + 1.0)[:, None]
+        mx = (c[0] + ss * u[0] + (tc + offs) * nrm[0]).astype(np.float32)
+        my = (c[1] + ss * u[1] + (tc + offs) * nrm[1]).astype(np.float32)
+        inside = (mx >= 0) & (mx <= W - 1) & (my >= 0) & (my <= H - 1)
+        n_in = inside.sum(1)
+        ok = n_in >= 0.5 * ss.size
+        if not ok.any():
+            return []
+        smp = cv2.remap(resp, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        prof = np.where(ok, smp.sum(1) / np.maximum(n_in, 1), 0.0)
+        # the level of the texture along such curves (a conductor is a
+        # narrow peak across; crop rows and texture raise the median)
+        level = np.full(prof.shape, float(np.median(prof[ok])) + SNR_FLOOR)
+        r = max(int(round(2 * k)), 1)
+        peak = ok & (prof >= cv2.dilate(prof.astype(np.float32)[:, None], np.ones((2 * r + 1, 1), np.uint8))[:, 0]) \
+            & (prof > SIB_SNR * level) & (np.abs(offs[:, 0]) > SIB_MIN_OFFSET * k)
+        # the sure lines found already (a wide conductor's edge is not a sibling)
+        taken = []
+        for _, poly, hw, _, contrast, snr in cands:
+            if contrast < p.contrast_ref and snr < p.grow_snr:
+                continue                # a faint fragment, maybe of the sibling itself
+            rel = poly - c
+            taken.append((float(np.median(rel @ nrm - np.polyval(coef, rel @ u))), hw))
+        out = []
+        for i in np.flatnonzero(peak)[np.argsort(-prof[peak])][:SIB_MAX]:
+            t_i = float(offs[i, 0])
+            # beside a sure line's axis, within its band: its edge; on its
+            # axis: the same conductor, maybe followed further (duplicates
+            # are resolved below)
+            if any(1.5 * k < abs(t_i - t) <= 2 * hw + SIB_MIN_OFFSET * k for t, hw in taken):
+                continue
+            seed = inside[i] & (smp[i] > SIB_SNR * level[i])
+            if seed.sum() < 5:
+                continue
+            cf = coef.copy()
+            cf[-1] += t_i
+            s_i, cf, snr, r_i = _grow(resp, c, u, nrm, ss[seed], tc[seed] + t_i, cf, diag, k, p)
+            # a conductor of the same span runs as far as its neighbour does,
+            # with evidence along most of it
+            support = np.unique(np.rint(s_i)).size
+            if snr < p.grow_snr or r_i < SIB_REL * r_med or support < SIB_COVER * n_in[i] * SIB_STEP:
+                continue
+            ang = math.atan2(u[1], u[0]) % math.pi
+            out.append(self._candidate(gray, c, u, nrm, s_i, cf, ang, 0.0, snr, sig_med, diag, k))
+        return out
 
     def _group(self, segs, ys, xs, dirs, strength, scale, gray, resp, diag, k) -> list[DetectedLine]:
         """``scale``: each ridge pixel's scale, px at the reference diagonal."""
@@ -890,7 +1009,7 @@ class ClassicalLineDetector:
             return []
         groups = _merge(segs, math.radians(p.merge_angle_deg), p.merge_offset_px * k)
         pts = np.stack([xs, ys], 1).astype(np.float64)
-        cands = []
+        cands, followed = [], []
         for g in groups:
             ends = segs[g].reshape(-1, 2)
             c = ends.mean(0)
@@ -917,18 +1036,18 @@ class ClassicalLineDetector:
             if s_n.size < 5:
                 continue
             contrast = float(np.median(strength[near][keep]))
+            sig_med = float(np.median(scale[near][keep]))
             snr = 0.0
-            if p.grow_snr > 0 and np.median(scale[near][keep]) <= p.grow_max_sigma_px:
+            if p.grow_snr > 0 and sig_med <= p.grow_max_sigma_px * (1 + 1e-6):   # float32 scales
                 # the Hough extent of a faint line is where its ridge stayed
                 # above ``contrast``; the line goes on where its response
                 # still stands out of its flanks
-                s_n, coef, snr = _grow(resp, c, u, nrm, s_n, t_n[keep], coef, diag, k, p)
-            support = np.unique(np.rint(s_n)).size          # px of length with ridge evidence
-            ss = np.linspace(s_n.min(), s_n.max(), max(int(np.ptp(s_n) / 4) + 2, 2))
-            tt = np.polyval(coef, ss)
-            poly = c + ss[:, None] * u + tt[:, None] * nrm
-            hw = profile_half_width(gray, poly, p.max_half_width_px * k)
-            cands.append((support / diag, poly, hw, ang, contrast, snr))
+                s_n, coef, snr, r_med = _grow(resp, c, u, nrm, s_n, t_n[keep], coef, diag, k, p)
+                if snr >= p.grow_snr:       # a template for its siblings: it stands out of its flanks
+                    followed.append((np.ptp(s_n), c, u, nrm, s_n, coef, sig_med, r_med))
+            cands.append(self._candidate(gray, c, u, nrm, s_n, coef, ang, contrast, snr, sig_med, diag, k))
+        if SIB_SNR > 0 and followed:
+            cands += self._siblings(resp, gray, max(followed, key=lambda f: f[0]), cands, diag, k)
         if not cands:
             return []
         # dominant direction of the long lines (length-weighted, doubled angles)
@@ -942,7 +1061,9 @@ class ClassicalLineDetector:
             # evidence of a line of contrast A seen over length L in noise
             # grows as A sqrt(L) (the noise averages out along it): a long
             # faint conductor is as sure as a short strong one
-            rel = max(contrast / p.contrast_ref, snr / p.snr_ref if p.snr_ref > 0 else 0.0)
+            # a followed line is judged against its own texture only (a roof
+            # edge of fair contrast inside texture as strong is not sure)
+            rel = snr / p.snr_ref if snr > 0 and p.snr_ref > 0 else contrast / p.contrast_ref
             con = 1.0 - math.exp(-rel * math.sqrt(frac / p.full_length) ** p.length_evidence)
             conf = min(frac / p.full_length, 1.0) * par * con
             out.append(DetectedLine(poly, max(hw, p.min_half_width_px * k), float(conf), ang))
