@@ -165,12 +165,16 @@ class PipelineConfig:
     lower than the banks within this reach, and dropped where no bank is
     seen (water_from_banks: a reflection would read deep); 0: water as any
     ground;
-    library_threads: the most threads one OpenCV or BLAS call may use while
-    a run lasts (process-wide; library_threads() restores the defaults
-    after): the chain's own threads (reader, perception, pair, segment)
-    already keep two cores busy, and the libraries' extra workers only
-    spin and wait beside them (farmland survey s1, CPU per frame set 0.57-0.60 ->
-    0.47 s); 0: the libraries' defaults."""
+    blas_threads / opencv_threads: the most threads one BLAS (numpy's
+    OpenBLAS) / OpenCV call may use while a run lasts (process-wide;
+    library_threads() restores the defaults after); 0: the library's
+    default. The chain's own threads (reader, perception, pair, segment)
+    already keep two cores busy and BLAS's idle workers spin beside them:
+    one BLAS thread took village published s2 from 0.34 to 0.27 s per
+    frame set, farmland survey s1 0.35 either way. OpenCV's own workers
+    still shorten the perception thread's path: one OpenCV thread cut CPU
+    by 5-7 % but added 3-4 % of wall time, so it is left at its default
+    (in-process A/B, 3 alternating runs, session 17)."""
 
     line_pairs: tuple[int, ...] = (0, 1)
     ground_pair: int = 1
@@ -210,7 +214,8 @@ class PipelineConfig:
     side_band_m: float = 16.0
     side_band_every: int = 5
     water_bank_m: float = 4.0
-    library_threads: int = 1
+    blas_threads: int = 1
+    opencv_threads: int = 0
 
 
 # What perceive() returns: the one evidence record of a frame set
@@ -312,18 +317,17 @@ def _design_samples(corridor, step_m: float = 2.0) -> np.ndarray:
 
 
 @contextmanager
-def library_threads(n: int):
-    """At most ``n`` threads inside each OpenCV and BLAS (numpy's OpenBLAS)
-    call while the block runs, the previous limits after; ``n`` <= 0: no
-    change (PipelineConfig.library_threads says why)."""
-    if n <= 0:
-        yield
-        return
+def library_threads(blas: int, opencv: int = 0):
+    """At most ``blas`` threads inside each BLAS call (numpy's OpenBLAS) and
+    ``opencv`` inside each OpenCV call while the block runs, the previous
+    limits after; 0: that library unchanged (PipelineConfig.blas_threads says why)."""
     from threadpoolctl import threadpool_limits
     before = cv2.getNumThreads()
-    cv2.setNumThreads(n)
+    if opencv > 0:
+        cv2.setNumThreads(opencv)
     try:
-        with threadpool_limits(limits=n, user_api="blas"):     # global, unlike OpenMP's per-thread limit
+        # BLAS only: its limit is global; OpenMP's holds for the calling thread alone
+        with threadpool_limits(limits=blas if blas > 0 else None, user_api="blas"):
             yield
     finally:
         cv2.setNumThreads(before)

@@ -576,8 +576,9 @@ class FlightRun:
 
     def run(self) -> RunSummary:
         summary, status = self.summary, self.options.status
-        threads = getattr(self.options.config, "library_threads", 0)
-        with stop_on_signals(self.stop, self._notify), library_threads(threads), \
+        cfg = self.options.config
+        with stop_on_signals(self.stop, self._notify), \
+                library_threads(getattr(cfg, "blas_threads", 0), getattr(cfg, "opencv_threads", 0)), \
                 FindingsStore(self.db_path) as store:
             run_id = self._open(store)
             self.queue = FrameQueue(self.info.queue_size, drop_oldest=self.info.drop_stale)

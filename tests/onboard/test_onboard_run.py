@@ -219,10 +219,11 @@ class RingPerception(SlowPerception):
                          {st: 0.001 for st in STAGES}, 1)
 
 
-def test_a_run_limits_opencv_and_blas_to_library_threads_and_restores_them(tmp_path):
-    """Issue 22: inside a run each OpenCV and BLAS call gets one thread (the
-    chain's own threads fill the cores; the libraries' workers only spun);
-    after it the previous limits are back; library_threads 0 leaves them."""
+def test_a_run_limits_blas_and_opencv_threads_as_configured_and_restores_them(tmp_path):
+    """Issue 22: inside a run each BLAS call gets one thread by default (its
+    idle workers spun beside the chain's own threads) and OpenCV keeps its
+    own; opencv_threads limits OpenCV too; after a run the previous limits
+    are back; 0 leaves a library as it was."""
     import dataclasses
 
     import cv2
@@ -233,24 +234,24 @@ def test_a_run_limits_opencv_and_blas_to_library_threads_and_restores_them(tmp_p
 
     seen = []
 
+    def blas():
+        return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
     class Probe(RingPerception):
         def perceive(self, fs):
             seen.append((cv2.getNumThreads(), blas()))
             return super().perceive(fs)
 
-    def blas():
-        return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
-
     corridor = load_corridor(FLIGHT / "corridor.yaml")
     cv2.setNumThreads(2)
     before = blas()
-    run_flight(FLIGHT, tmp_path / "a.db", pipeline=Probe(corridor))
-    assert seen and all(s == (1, {1}) for s in seen)
-    assert cv2.getNumThreads() == 2 and blas() == before
-    seen.clear()
-    defaults = RunOptions(config=dataclasses.replace(PipelineConfig(), library_threads=0))
-    run_flight(FLIGHT, tmp_path / "b.db", pipeline=Probe(corridor), options=defaults)
-    assert seen and all(s == (2, before) for s in seen)
+    for i, (fields, inside) in enumerate((({}, (2, {1})), ({"opencv_threads": 1}, (1, {1})),
+                                          ({"blas_threads": 0}, (2, before)))):
+        seen.clear()
+        options = RunOptions(config=dataclasses.replace(PipelineConfig(), **fields))
+        run_flight(FLIGHT, tmp_path / f"{i}.db", pipeline=Probe(corridor), options=options)
+        assert seen and all(s == inside for s in seen), fields
+        assert cv2.getNumThreads() == 2 and blas() == before
 
 
 def test_the_judge_params_given_are_used_and_recorded(tmp_path):
