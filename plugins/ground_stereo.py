@@ -236,8 +236,7 @@ def _match_crop(gl: np.ndarray, gr: np.ndarray, p: _Params, pad_left: int, pad_r
     rp = cv2.copyMakeBorder(gr, 0, 0, pad_left, pad_right, cv2.BORDER_REPLICATE)
     left_matcher, right_matcher = matchers if matchers is not None else _matchers(p)
     # The two views' matches are independent and release the GIL: the right
-    # one on a thread of its own halves this step's latency (the chain runs
-    # each OpenCV call on one thread: PipelineConfig.library_threads).
+    # one on a thread of its own shortens the perception thread's path.
     with ThreadPoolExecutor(1, thread_name_prefix="sgbm-right") as pool:
         right = pool.submit(right_matcher.compute, rp, lp)
         dl16 = left_matcher.compute(lp, rp)
