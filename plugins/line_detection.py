@@ -142,6 +142,7 @@ SIB_COVER = 0.8    # a sibling has evidence along this share of the template's c
 SIB_MIN_OFFSET = 4.0  # px (x k): nearer than this (or inside a sure line's band) is not a sibling
 HW_PER_SIGMA = 2.0    # half width at most this x the line's ridge scale (crop rows spoil its profile)
 HALF_RES_SIGMA_PX = 2.2  # ridge scales above this (px) are filtered at half resolution
+SCALE_TOL = 1.0 + 1e-6   # ridge scales are float32: one equal to a bound must compare as equal
 
 
 @dataclass(frozen=True)
@@ -922,7 +923,7 @@ class ClassicalLineDetector:
                 dst[sel] = v
         if SEED_SNR > 0:
             # only thin lines are seeded below ``contrast``
-            keep = (sig <= p.grow_max_sigma_px * k * 1.001) | (resp[ys, xs] > p.contrast)
+            keep = (sig <= p.grow_max_sigma_px * k * SCALE_TOL) | (resp[ys, xs] > p.contrast)
             ys, xs, hxx, hxy, hyy, sig = ys[keep], xs[keep], hxx[keep], hxy[keep], hyy[keep], sig[keep]
         normal_c = hessian_normal(hxx, hxy, hyy)
         ok = _nms_sparse(resp, ys, xs, normal_c, 2.0 * sig)
@@ -1038,7 +1039,7 @@ class ClassicalLineDetector:
             contrast = float(np.median(strength[near][keep]))
             sig_med = float(np.median(scale[near][keep]))
             snr = 0.0
-            if p.grow_snr > 0 and sig_med <= p.grow_max_sigma_px * (1 + 1e-6):   # float32 scales
+            if p.grow_snr > 0 and sig_med <= p.grow_max_sigma_px * SCALE_TOL:
                 # the Hough extent of a faint line is where its ridge stayed
                 # above ``contrast``; the line goes on where its response
                 # still stands out of its flanks
