@@ -57,10 +57,25 @@ def main(argv=None) -> int:
           f"support radius {radius:g} m")
     print(f"{'part':<32} {'mean |e|':>9} {'p95 |e|':>9} {'mean':>8} {'median':>8}")
     for name, e in parts.items():
+        if name == "by surface":
+            continue
         e = e[np.isfinite(e)]
         print(f"{name:<32} {np.abs(e).mean():>9.3f} {np.percentile(np.abs(e), 95):>9.3f} "
               f"{e.mean():>+8.3f} {np.median(e):>+8.3f}")
+    print(f"\nthe ground part by the measurand's surface (flat: the true surface within the support "
+          f"disk spans at most {FLAT_SPAN_M:g} m; issue 21: |bias| <= 0.10 m on flat roofs)")
+    print(f"{'surface':<32} {'n':>5} {'mean':>8} {'median':>8} {'mean |e|':>9}")
+    ground = parts["ground (measured - measurand)"]
+    for name, sel in parts["by surface"].items():
+        e = ground[sel & np.isfinite(ground)]
+        if len(e):
+            print(f"{name:<32} {len(e):>5} {e.mean():>+8.3f} {np.median(e):>+8.3f} {np.abs(e).mean():>9.3f}")
     return 0
+
+
+# A support disk whose true surface spans at most this is flat (a plain roof,
+# paving, a field): the max-of-noisy-cells bias shows there undiluted.
+FLAT_SPAN_M = 0.10
 
 
 def error_parts(flight: Path, store, scene: str, seed: int, radius_m: float):
@@ -96,7 +111,7 @@ def error_parts(flight: Path, store, scene: str, seed: int, radius_m: float):
     true_s = to_scene(np.column_stack([foot.interpolate(true_pts[:, i]) for i in range(3)])[ok])
     ground_s = to_scene(np.column_stack([pts[ok, :2], ground_alt[ok]]))[:, 2]
     top_true, _ = world.support_top(true_s, radius_m)
-    top_meas, _ = world.support_top(meas_s, radius_m)
+    top_meas, cls_meas = world.support_top(meas_s, radius_m)
 
     err = clear[ok] - foot.nearer(true_clear)[ok]          # as `clearance eval flight`
     return {
@@ -107,7 +122,31 @@ def error_parts(flight: Path, store, scene: str, seed: int, radius_m: float):
         "definition (clearance)": (true_s[:, 2] - top_true) - foot.nearer(true_clear)[ok],
         "plan shift (ground)": top_meas - top_true,
         "ground (measured - measurand)": ground_s - top_meas,
+        "by surface": by_surface(world, cls_meas, meas_s, radius_m),
     }
+
+
+def by_surface(world, cls, points, radius_m: float) -> dict:
+    """{surface name: (K,) bool} of the measurands' surfaces: their class
+    (the scene's codes) and, for buildings and bare ground, whether the true
+    surface within the support disk is flat (spans at most FLAT_SPAN_M)."""
+    from clearance_engine.fixtures import world as w
+
+    ox, oy = w.disk_offsets(radius_m, 0.05)
+    h = world.surface((points[:, 0, None] + ox).ravel(), (points[:, 1, None] + oy).ravel())[0]
+    h = h.reshape(len(points), -1)
+    span = np.nanmax(h, axis=1) - np.nanmin(h, axis=1)
+    flat = span <= FLAT_SPAN_M
+    names = {w.OTHER: "ground", w.TREE: "tree", w.BUILDING: "roof", w.ROAD: "road", w.RIVER: "river"}
+    out = {}
+    for code, name in names.items():
+        sel = cls == code
+        if code in (w.OTHER, w.BUILDING, w.ROAD):
+            out[f"{name}, flat"] = sel & flat
+            out[f"{name}, not flat"] = sel & ~flat
+        else:
+            out[name] = sel
+    return out
 
 
 if __name__ == "__main__":

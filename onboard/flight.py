@@ -276,11 +276,12 @@ def decode_image(path: Path, resolution: tuple[int, int]) -> tuple[np.ndarray | 
     except OSError as exc:
         return None, f"cannot read the image ({exc.strerror or exc})"
     if fmt == "png" and len(data) > 25 and data[24] == 8 and data[25] in (0, 2):
-        # 8-bit gray or RGB, what recorders write: imagecodecs' libpng takes
-        # 2/3 of cv2's CPU per 1280x960 PNG and releases the GIL as cv2 does
-        # (the reader thread decodes beside the chain); pixels are identical.
+        # 8-bit gray or RGB, what recorders write: imagecodecs' libspng takes
+        # half of cv2's CPU per 1280x960 PNG (libpng 3/4 of libpng's) and
+        # releases the GIL as cv2 does (the reader thread decodes beside the
+        # chain); pixels are identical, and a tRNS chunk gives no alpha.
         try:
-            image = imagecodecs.png_decode(data)
+            image = imagecodecs.spng_decode(data)
         except (RuntimeError, ValueError):
             return None, "cannot decode the PNG (corrupt or truncated)"
         if image.ndim == 3:
