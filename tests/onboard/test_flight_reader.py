@@ -318,3 +318,19 @@ def test_png_decodes_as_cv2_does_every_colour_type(tmp_path):
     data = (tmp_path / "bgr.png").read_bytes()
     (tmp_path / "cut.png").write_bytes(data[: len(data) // 2])
     assert decode_image(tmp_path / "cut.png", (W, H)) == (None, "cannot decode the PNG (corrupt or truncated)")
+
+
+def test_rgb_png_with_a_transparency_chunk_decodes_to_bgr(tmp_path):
+    """An 8-bit RGB PNG with a tRNS chunk (one colour marked transparent)
+    is still a 3-channel BGR frame with the written pixels."""
+    import struct
+    import zlib
+    bgr = np.random.default_rng(4).integers(0, 256, (H, W, 3), np.uint8)
+    ok, enc = cv2.imencode(".png", bgr)
+    data = enc.tobytes()
+    trns = struct.pack(">HHH", 1, 2, 3)
+    chunk = struct.pack(">I", len(trns)) + b"tRNS" + trns + struct.pack(">I", zlib.crc32(b"tRNS" + trns))
+    path = tmp_path / "trns.png"
+    path.write_bytes(data[:33] + chunk + data[33:])          # after the signature and IHDR
+    image, reason = decode_image(path, (W, H))
+    assert reason is None and image.shape == (H, W, 3) and np.array_equal(image, bgr)
