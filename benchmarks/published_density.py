@@ -7,7 +7,11 @@ Per recorded published-profile flight (12 frame sets, 1280x960, from the
 flight cache as benchmarks/realtime.py renders them): the metres of true
 conductor (groundtruth/conductors.csv, its points' spacing) whose points
 project into the conductor masks of both upper cameras (cam0, cam1; masks
-dilated by 2 px) at each frame set's pose, against the measurements the
+dilated by 2 px) at each frame set's pose, counted once per phase bundle
+(the sub-conductors of one span, phase and side, attached within
+BUNDLE_M of each other: the chain reports a bundle as one conductor, as
+detection_families.py scores it; the largest of its sub-conductors'
+metres), against the measurements the
 default chain reports for that frame set (every status: a conductor seen but
 not observed below is reported `unverified`), and the run summary's reasons
 for lines seen but not measured. Target: >= 2 reported measurements per metre seen.
@@ -27,6 +31,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 TARGET_PER_M = 2.0
+BUNDLE_M = 1.0        # sub-conductors attached closer than this are one phase bundle
 
 
 def seen_m(flight: Path) -> dict[int, float]:
@@ -42,6 +47,8 @@ def seen_m(flight: Path) -> dict[int, float]:
     lat, lon, alt = (np.array([float(r[i]) for r in rows]) for i in (2, 3, 4))
     world = corridor.to_world(lon, lat, alt)
     key = np.array([r[0] + "/" + r[1] for r in rows], dtype=object)
+    bundle = bundles(corridor)
+    phase_of = np.array([bundle.get((r[0], r[1]), r[0] + "/" + r[1]) for r in rows], dtype=object)
     step = np.zeros(len(world))                 # each point stands for the way to the next of its conductor
     same = key[:-1] == key[1:]
     step[:-1][same] = np.linalg.norm(np.diff(world, axis=0), axis=1)[same]
@@ -63,7 +70,32 @@ def seen_m(flight: Path) -> dict[int, float]:
             xi = np.rint(px[inside]).astype(np.intp)
             vis[inside] = near[xi[:, 1], xi[:, 0]]
             ok &= vis
-        out[int(fs.frame_ts_ns)] = float(step[ok].sum())
+        per_sub = {}
+        for k, m in zip(key[ok], step[ok]):
+            per_sub[k] = per_sub.get(k, 0.0) + m
+        per_phase = {}
+        for k, m in per_sub.items():
+            ph = phase_of[np.flatnonzero(key == k)[0]]
+            per_phase[ph] = max(per_phase.get(ph, 0.0), m)
+        out[int(fs.frame_ts_ns)] = float(sum(per_phase.values()))
+    return out
+
+
+def bundles(corridor) -> dict[tuple[str, str], str]:
+    """{(conductor id, span id): bundle name} from the corridor's design
+    conductors: those of one span and phase whose attachments lie within
+    BUNDLE_M of each other (both ends) share the first one's name."""
+    out, heads = {}, []
+    for c in corridor.conductors:
+        for h in heads:
+            if (h.span_id == c.span_id and h.phase == c.phase and c.phase is not None
+                    and max(np.hypot(*np.subtract(h.attach_from, c.attach_from)),
+                            np.hypot(*np.subtract(h.attach_to, c.attach_to))) <= BUNDLE_M):
+                out[(c.id, c.span_id)] = f"{h.id}/{h.span_id}"
+                break
+        else:
+            heads.append(c)
+            out[(c.id, c.span_id)] = f"{c.id}/{c.span_id}"
     return out
 
 

@@ -368,3 +368,39 @@ def test_flight_bootstrap_resamples_whole_flights():
     (lo, hi), _ = flight_bootstrap(mixed, draws=2000)
     assert lo < 0.2 < hi and 0.1 - 1e-9 <= lo and hi <= 0.6 + 1e-9
     assert lo < 0.15                                      # some draws leave the bad flight out
+
+
+def test_published_density_counts_a_twin_bundle_once(tmp_path):
+    """benchmarks/published_density.py: sub-conductors of one span and phase
+    attached within 1 m of each other are one bundle (the chain reports a
+    bundle as one conductor); other phases, sides and spans stay apart."""
+    import re
+    import sys
+    from pathlib import Path
+
+    from clearance_engine.geo.corridor import load_corridor
+    repo = Path(__file__).resolve().parents[2]
+    text = (repo / "fixtures" / "corridor_demo.yaml").read_text()
+
+    def twin(m):          # each conductor row -> two sub-conductors 0.4 m apart
+        row = m.group(0)
+        x = float(re.search(r"attach_from: \[([-0-9.]+),", row).group(1))
+        out = []
+        for sub, dx in ((1, -0.2), (2, 0.2)):
+            r = re.sub(r"id: (\w+),", lambda g: f"id: {g.group(1)}{sub},", row, count=1)
+            out.append(r.replace(f"[{x},", f"[{x + dx:.1f},"))
+        return "\n".join(out)
+    path = tmp_path / "corridor.yaml"
+    path.write_text(re.sub(r"  - \{id: \w+, span:.*", twin, text))
+    sys.path.insert(0, str(repo / "benchmarks"))
+    try:
+        import published_density
+    finally:
+        sys.path.pop(0)
+    corridor = load_corridor(path)
+    names = published_density.bundles(corridor)
+    assert len(corridor.conductors) == 36 and len(names) == 36
+    assert names[("1A1", "T1-T2")] == names[("1A2", "T1-T2")] == "1A1/T1-T2"
+    assert names[("2A2", "T1-T2")] == "2A1/T1-T2" and names[("1B2", "T1-T2")] == "1B1/T1-T2"
+    assert names[("1A2", "T2-T3")] == "1A1/T2-T3"
+    assert len(set(names.values())) == 18
