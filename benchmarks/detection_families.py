@@ -49,17 +49,20 @@ BUNDLE_CLOSE_PX = 11
 def frames(family: str, seed: int, profile: str, keyframes: int, effects: str):
     """(image BGR uint8, conductor mask bool) of both left cameras (cam0 of
     the upper pair, cam2 of the lower) at each key frame, finished as the
-    simulator finishes them."""
+    simulator finishes them (``random``: drawn per pair, sim.camera_effects_at)."""
     world = build_world(SCENE_OF.get(family, "farmland"), seed, family=family)
     rig = sim.build_rig(sim.rig_spec(profile), 1.0, seed)
     fixed = fx.effects_named(effects)
-    for kf in sim.plan_flight(world, profile, keyframes, 1, seed=seed):
+    kfs = sim.plan_flight(world, profile, keyframes, 1, seed=seed)
+    for k, kf in enumerate(kfs):
         g = world.pose_to_geodetic(kf.position_world, kf.R_world_body)
-        for cam in (rig.cameras[0], rig.cameras[2]):
-            clean = rnd.render(world, rnd.view_for(world, cam, *g))
+        lefts = (rig.cameras[0], rig.cameras[2])
+        cleans = [rnd.render(world, rnd.view_for(world, cam, *g)) for cam in lefts]
+        drawn = None if fixed is not None else sim.camera_effects_at(world, rig, kfs, k, seed,
+                                                                      [c.depth for c in cleans])
+        for cam, clean in zip(lefts, cleans):
             rng = np.random.default_rng([seed, 13, kf.index, cam.index])
-            eff = fixed if fixed is not None else fx.sample_effects(
-                np.random.default_rng([seed, 29, kf.index, cam.index]), focal_px=cam.intrinsics[0])
+            eff = fixed if fixed is not None else drawn[cam.index]
             image = (rnd.finish(clean.image, rng) if eff == fx.PRESETS["none"]
                      else fx.apply_effects(clean.image, eff, rng))
             yield image, np.asarray(clean.conductor_mask, bool)

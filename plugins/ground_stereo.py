@@ -335,8 +335,8 @@ class SgmOptions:
     ROI matching. histogram_levels: float, gray levels: when mapping the
     right view's histogram onto the left's moves its pixels by more than
     this on average, the cameras exposed apart and the mapped right view is
-    matched (:func:`match_histogram`; with camera effects drawn per camera
-    the rendered pairs differ by 11 levels; 0 disables).
+    matched (:func:`match_histogram`; the camera effects drawn per camera
+    of session 17 left rendered pairs 11 levels apart; 0 disables).
     """
 
     block_size: int | None = None

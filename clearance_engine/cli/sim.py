@@ -41,8 +41,9 @@ def command():
 @click.option("--lower-roll-deg", type=float, help="Override the lower pair's baseline roll.")
 @click.option("--camera-effects", type=click.Choice(CAMERA_EFFECTS), default="none", show_default=True,
               help="Camera effects on the renders: none (the renderer's look), ordinary (exposure, gamma, "
-                   "defocus, 3 px motion blur, vignetting, noise, JPEG 70), random (drawn per camera and "
-                   "key frame from the seed); recorded in groundtruth/camera_effects.csv.")
+                   "defocus, 3 px motion blur, vignetting, noise, JPEG 70), random (drawn per stereo pair "
+                   "and key frame from the seed, blur from the flight's motion); recorded in "
+                   "groundtruth/camera_effects.csv.")
 @click.option("--family", type=click.Choice(FAMILIES), default="default", show_default=True,
               help="Appearance family (ground, roofs, water, sun, sky, conductors); the geometry is the "
                    "scene's. Variants within a family come from --seed.")

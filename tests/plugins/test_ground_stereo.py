@@ -561,8 +561,8 @@ def test_sgm_options_are_match_dense_keywords(planar_pair):
 
 
 def test_a_right_view_exposed_apart_is_matched_after_its_histogram_is_mapped(planar_pair):
-    """Issue 21: each camera has its own exposure and gamma (camera effects
-    drawn per camera: 1-2 EV apart). The matcher compares gray levels, so
+    """Issue 21: two cameras may expose apart (their own auto exposure or
+    gain; the simulator's pairs differ by up to 0.4 EV). The matcher compares gray levels, so
     the right view's histogram is mapped onto the left's first; a pair
     exposed alike is left exactly as it is."""
     left, right, gt = planar_pair
