@@ -79,9 +79,15 @@ Images above ``work_diag_px`` are processed downscaled and the lines scaled
 back, so a 1280x960 frame costs about what a 640x480 one does. For speed the
 ridge scales above ``HALF_RES_SIGMA_PX`` and the structure tensor
 integration run on a half-resolution copy, directions (Hessian
-eigenvectors) are computed only at the pixels above ``contrast``, the
-element-wise work uses OpenCV kernels, and the centreline mask is thinned
-sparsely (:func:`clearance_engine.evaluation.metrics_detection.thin`).
+eigenvectors) are read only at the seed pixels, from each scale's kept
+blurred image (:func:`sparse_hessian`), the element-wise work uses OpenCV
+kernels writing into per-thread scratch arrays kept between calls
+(:class:`_Scratch`: fresh frame-sized arrays cost page faults, a third of
+the CPU), and the centreline mask is thinned sparsely
+(:func:`clearance_engine.evaluation.metrics_detection.thin`). The responses
+are bit for bit the plain formulation's and the directions equal to float
+rounding: the same lines (session 18: on the development families' frames
+one centreline pixel of 619k moved).
 
 Tuning record (PLD-UAV, Zhang et al. 2019; both subsets, ODS-F of the
 outline maps): only ``contrast_ref`` and ``full_length`` were swept
@@ -117,6 +123,7 @@ checked it only: ODS-F PLDU / PLDM 0.792 / 0.982 -> 0.808 / 0.987.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, replace
 
 import cv2
@@ -255,49 +262,79 @@ def _check_image(image: np.ndarray) -> None:
                          f"{getattr(image, 'shape', None)} {getattr(image, 'dtype', None)}")
 
 
-class _Work:
-    """Scratch arrays for the filters of one scale: its temporaries are
-    written into these (dst=) instead of each op allocating its own. Fewer
-    fresh frame-sized arrays mean fewer page faults (measured: 7k -> 1-4k
-    minor faults per detection); they are not kept beyond the scale, as a
-    larger peak of live memory costs faults again when the heap is trimmed."""
+class _Scratch:
+    """Named scratch arrays kept between calls, one set per thread (the
+    pipeline runs a pair's two images on two threads). Fresh frame-sized
+    arrays cost page faults: 5k minor faults per 1280x960 image, ~30 % of
+    the detector's CPU (measured). A buffer grows to the largest size asked
+    of it (35 arrays, 25 MB per thread at the 640x480 work size) and is
+    handed out as a contiguous view of the size asked; a view holds until
+    its name is asked for again, so nothing that leaves a call may live in
+    one."""
 
-    def __init__(self, shape: tuple[int, int]):
-        self.blur, self.gx, self.gy, self.h = (np.empty(shape, np.float32) for _ in range(4))
-        self.mask, self.mask2 = np.empty(shape, np.uint8), np.empty(shape, np.uint8)
+    def __init__(self):
+        self._bufs: dict[str, np.ndarray] = {}
+
+    def get(self, name: str, shape: tuple[int, ...], dtype=np.float32) -> np.ndarray:
+        dtype = np.dtype(dtype)
+        n = math.prod(shape)
+        buf = self._bufs.get(name)
+        if buf is None or buf.size < n or buf.dtype != dtype:
+            buf = self._bufs[name] = np.empty(max(n, 1), dtype)
+        return buf[:n].reshape(shape)
+
+
+_THREAD = threading.local()
+
+
+def _scratch() -> _Scratch:
+    """This thread's scratch arrays."""
+    ws = getattr(_THREAD, "scratch", None)
+    if ws is None:
+        ws = _THREAD.scratch = _Scratch()
+    return ws
 
 
 def _scale_response(g: np.ndarray, s: float, edge_weight: float, dark_only: bool,
-                    work: _Work | None = None):
+                    ws: _Scratch, tag: str = ""):
     """Dark and bright line response of one scale on image ``g`` (already at
-    the resolution where ``s`` px is the scale): ``(dark, bright, dxx, dxy,
-    dyy)``, (H, W) float32 each; ``bright`` lives in ``work.blur``.
+    the resolution where ``s`` px is the scale): ``(blurred, dark, bright)``,
+    (H, W) float32 scratch views (``bright`` None with ``dark_only``);
+    ``blurred`` (named by ``tag``) is kept for the directions
+    (:func:`sparse_hessian`), the others are reused by the next scale.
 
-    Temporaries are written in place (dst=) into ``work``; element-wise cv2
-    ops allow dst to alias a source. The values are those of the plain
-    expressions in the comments."""
-    work = work if work is not None else _Work(g.shape)
-    g = cv2.GaussianBlur(g, (0, 0), s, dst=work.blur)
+    With l_big, l_small the Hessian eigenvalues h +- disc of larger and
+    smaller magnitude, |l_big| - |l_small| = 2 min(|h|, disc); of a dark
+    line (h > 0) that is min(2h, 2 disc), of a bright one min(-2h, 2 disc),
+    and a min below 0 is the other polarity, so each polarity is
+    ``s^2 max(min(+-2h, 2 disc) - edge_weight |grad| / s, 0)`` without a
+    mask. Temporaries are written in place (dst=; element-wise cv2 ops
+    allow dst to alias a source); the values are bit for bit those of the
+    masked formulation (tests/onboard/test_speed_equivalence.py)."""
+    sh = g.shape
+    G = cv2.GaussianBlur(g, (0, 0), s, dst=ws.get(tag + "blur", sh))
     # 3x3 Sobel kernels are 4x (second) and 8x (first) the derivatives
-    dxx = cv2.Sobel(g, cv2.CV_32F, 2, 0, ksize=3, scale=0.25)
-    dyy = cv2.Sobel(g, cv2.CV_32F, 0, 2, ksize=3, scale=0.25)
-    dxy = cv2.Sobel(g, cv2.CV_32F, 1, 1, ksize=3, scale=0.25)
-    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, dst=work.gx, ksize=3, scale=0.125)
-    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, dst=work.gy, ksize=3, scale=0.125)
-    # eigenvalues h +- disc: the larger magnitude one is h + sign(h) disc,
-    # so |l_big| - |l_small| = 2 min(|h|, disc), of the sign of h
-    h = cv2.add(dxx, dyy, dst=work.h)                       # 2 h
-    grad = cv2.magnitude(gx, gy, gx)                        # |grad|
-    # disc = magnitude(dxx - dyy, 2 dxy): 2 disc
-    disc = cv2.magnitude(cv2.subtract(dxx, dyy, dst=gy), np.multiply(dxy, 2.0, out=g), gy)
-    r = cv2.min(cv2.absdiff(h, 0.0, dst=g), disc, dst=g)
-    r = cv2.scaleAdd(grad, -edge_weight * s / (s * s), r, dst=r)
-    r = cv2.max(r, 0.0, dst=r)
-    r *= np.float32(s * s)
-    # dark line: curves up across
-    dark = cv2.copyTo(r, cv2.compare(h, 0.0, cv2.CMP_GT, dst=work.mask))
-    bright = None if dark_only else cv2.subtract(r, dark, dst=r)
-    return dark, bright, dxx, dxy, dyy
+    a = cv2.Sobel(G, cv2.CV_32F, 2, 0, dst=ws.get("a", sh), ksize=3, scale=0.25)
+    b = cv2.Sobel(G, cv2.CV_32F, 0, 2, dst=ws.get("b", sh), ksize=3, scale=0.25)
+    c = cv2.Sobel(G, cv2.CV_32F, 1, 1, dst=ws.get("c", sh), ksize=3, scale=0.5)    # 2 dxy
+    h = cv2.add(a, b, dst=ws.get("h", sh))                                         # 2 h
+    disc = cv2.magnitude(cv2.subtract(a, b, dst=a), c, b)                          # 2 disc
+    gx = cv2.Sobel(G, cv2.CV_32F, 1, 0, dst=a, ksize=3, scale=0.125)
+    gy = cv2.Sobel(G, cv2.CV_32F, 0, 1, dst=c, ksize=3, scale=0.125)
+    grad = cv2.magnitude(gx, gy, a)
+    s2 = np.float32(s * s)
+
+    def polarity(curv, dst):
+        r = cv2.min(curv, disc, dst=dst)
+        r = cv2.scaleAdd(grad, -edge_weight * s / (s * s), r, dst=r)
+        r = cv2.max(r, 0.0, dst=r)
+        r *= s2
+        return r
+
+    dark = polarity(h, ws.get("dark", sh))
+    if dark_only:
+        return G, dark, None
+    return G, dark, polarity(np.negative(h, out=h), disc)
 
 
 def _nonzero(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -310,81 +347,109 @@ def _nonzero(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return pts[:, 1], pts[:, 0]
 
 
+def sparse_hessian(blurred: np.ndarray, ys: np.ndarray, xs: np.ndarray):
+    """``(dxx, dxy, dyy)`` (N,) float32 of ``blurred`` at pixels (ys, xs): the
+    3x3 Sobel derivatives (scale 1/4, reflected border) that the dense
+    filter would give there, read only where a direction is needed."""
+    H, W = blurred.shape
+    ys, xs = np.asarray(ys, np.int64), np.asarray(xs, np.int64)
+    # reflect-101 border: row -1 is row 1, row H is row H - 2
+    rows = np.stack([np.minimum(np.abs(ys - 1), H - 1), ys, np.maximum((H - 1) - np.abs(H - 2 - ys), 0)])
+    cols = np.stack([np.minimum(np.abs(xs - 1), W - 1), xs, np.maximum((W - 1) - np.abs(W - 2 - xs), 0)])
+    v = blurred.ravel().take((rows * W)[:, None, :] + cols[None, :, :])      # (row, col, N)
+    two, quarter = np.float32(2), np.float32(0.25)
+    d2x = v[:, 0] - two * v[:, 1] + v[:, 2]                 # [1, -2, 1] along each row
+    sx = v[:, 0] + two * v[:, 1] + v[:, 2]                  # [1, 2, 1] along each row
+    dxx = (d2x[0] + two * d2x[1] + d2x[2]) * quarter
+    dxy = ((v[2, 2] - v[2, 0]) - (v[0, 2] - v[0, 0])) * quarter
+    dyy = (sx[0] - two * sx[1] + sx[2]) * quarter
+    return dxx, dxy, dyy
+
+
 class _Ridge:
     """Multi-scale ridge response of one channel.
 
     response:  (H, W) float32, the strongest response over the scales.
-    per_scale: per scale (H, W) float32, its response.
-    levels:    per scale ``(factor, dxx, dxy, dyy)``: its Hessian at its own
-               resolution (full / ``factor``), for the directions; only the
-               direction is used, so half-resolution components are not
-               rescaled.
+    index:     (H, W) uint8, the scale that gives it (the first of equals).
+    levels:    per scale ``(factor, blurred)``: its blurred image at its own
+               resolution (full / ``factor``), whose Hessian gives the
+               directions; only the direction is used, so half-resolution
+               components are not rescaled.
     """
 
-    def __init__(self, response, per_scale, levels, sigmas):
-        self.response, self.per_scale, self.levels = response, per_scale, levels
+    def __init__(self, response, index, levels, sigmas):
+        self.response, self.index, self.levels = response, index, levels
         self.sigmas = np.asarray(sigmas, np.float32)
 
     def at(self, ys: np.ndarray, xs: np.ndarray):
         """``(hxx, hxy, hyy, sigma)`` at pixels (ys, xs) of the scale that
         responds most there, (N,) float32 each."""
-        lin = ys * self.response.shape[1] + xs          # flat take: cheaper than 2-D indexing
-        idx = np.argmax(np.stack([r.take(lin) for r in self.per_scale]), axis=0) \
-            if ys.size else np.zeros(0, np.int64)
+        idx = self.index.take(ys * self.index.shape[1] + xs) if ys.size else np.zeros(0, np.uint8)
         out = np.zeros((3, ys.size), np.float32)
-        for i, (f, *hs) in enumerate(self.levels):
+        for i, (f, blurred) in enumerate(self.levels):
             sel = np.nonzero(idx == i)[0]
             if sel.size == 0:
                 continue
-            hy = np.minimum(ys[sel] // f, hs[0].shape[0] - 1)
-            hx = np.minimum(xs[sel] // f, hs[0].shape[1] - 1)
-            for c in range(3):
-                out[c, sel] = hs[c][hy, hx]
+            hy, hx = ys[sel], xs[sel]
+            if f != 1:
+                hy = np.minimum(hy // f, blurred.shape[0] - 1)
+                hx = np.minimum(hx // f, blurred.shape[1] - 1)
+            out[:, sel] = sparse_hessian(blurred, hy, hx)
         return out[0], out[1], out[2], self.sigmas[idx]
 
 
 def _ridge_parts(gray: np.ndarray, sigmas: tuple[float, ...], edge_weight: float,
-                 dark_only: bool = False) -> _Ridge:
+                 dark_only: bool = False, ws: _Scratch | None = None, tag: str = "") -> _Ridge:
     """The multi-scale response of :func:`ridge_response`, directions kept
-    sparse-readable (:class:`_Ridge`)."""
+    sparse-readable (:class:`_Ridge`); its arrays are ``ws`` views named
+    by ``tag`` (a fresh scratch set when None)."""
+    ws = ws if ws is not None else _Scratch()
     H, W = gray.shape
-    best = np.zeros(gray.shape, np.float32)
-    per_scale, levels = [], []
+    best = ws.get(tag + "best", (H, W))
+    index = ws.get(tag + "index", (H, W), np.uint8)
+    levels = []
     half = None
-    for s in sigmas:
+    for i, s in enumerate(sigmas):
         if s > HALF_RES_SIGMA_PX:
             if half is None:
                 # 2x2 area averaging is a blur of variance 1/3 px^2 at full resolution
-                half = cv2.resize(gray, ((W + 1) // 2, (H + 1) // 2), interpolation=cv2.INTER_AREA)
+                hs = ((H + 1) // 2, (W + 1) // 2)
+                half = cv2.resize(gray, hs[::-1], dst=ws.get("half", hs), interpolation=cv2.INTER_AREA)
             f, src, s_here = 2, half, math.sqrt(s * s - 1.0 / 3.0) / 2
         else:
             f, src, s_here = 1, gray, s
-        wk = _Work(src.shape)
-        dark, bright, dxx, dxy, dyy = _scale_response(src, s_here, edge_weight, dark_only, wk)
+        sh = src.shape
+        blurred, dark, bright = _scale_response(src, s_here, edge_weight, dark_only, ws, f"{tag}{i}")
         # a line's flanks curve the other way (side lobes, ~0.45 of the
         # peak): a response counts only where the opposite polarity is not
-        # stronger nearby (square window: separable, fast)
+        # stronger nearby (square window: separable, fast). Each pixel is
+        # dark or bright, so the winners of both polarities share one map.
         if dark_only:
             r = dark
         else:
             rad = int(math.ceil(2 * s_here + 1))
             ker = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * rad + 1, 2 * rad + 1))
-            # r = max(dark where dark >= dilate(bright), bright where
-            # bright >= dilate(dark)), the dilations sharing one buffer
-            near = cv2.dilate(bright, ker, dst=wk.gx)
-            dark_wins = cv2.compare(dark, near, cv2.CMP_GE, dst=wk.mask)
+            near = cv2.dilate(bright, ker, dst=ws.get("c", sh))
+            dark_wins = cv2.compare(dark, near, cv2.CMP_GE, dst=ws.get("m1", sh, np.uint8))
             near = cv2.dilate(dark, ker, dst=near)
-            bright_wins = cv2.compare(bright, near, cv2.CMP_GE, dst=wk.mask2)
-            near.fill(0)
-            wk.h.fill(0)
-            r = cv2.max(cv2.copyTo(dark, dark_wins, wk.h), cv2.copyTo(bright, bright_wins, near),
-                        dst=dark)
+            bright_wins = cv2.compare(bright, near, cv2.CMP_GE, dst=ws.get("m2", sh, np.uint8))
+            r = ws.get("h", sh)              # free once bright is made
+            r.fill(0)
+            cv2.copyTo(dark, dark_wins, r)
+            cv2.copyTo(bright, bright_wins, r)
         if f != 1:
-            r = cv2.resize(r, (W, H), interpolation=cv2.INTER_LINEAR)
-        best = cv2.max(best, r, dst=best)
-        per_scale.append(r)
-        levels.append((f, dxx, dxy, dyy))
-    return _Ridge(best, per_scale, levels, sigmas)
+            r = cv2.resize(r, (W, H), dst=ws.get("a", (H, W)), interpolation=cv2.INTER_LINEAR)
+        if i == 0:
+            np.copyto(best, r)
+            index.fill(0)
+        else:
+            # index = i where this scale is stronger (scales come in order, so
+            # i is above every earlier index)
+            wins = cv2.compare(r, best, cv2.CMP_GT, dst=ws.get("m1", (H, W), np.uint8))
+            cv2.max(index, cv2.min(wins, i, dst=wins), dst=index)
+            cv2.max(best, r, dst=best)
+        levels.append((f, blurred))
+    return _Ridge(best, index, levels, sigmas)
 
 
 def hessian_normal(hxx, hxy, hyy) -> np.ndarray:
@@ -424,8 +489,9 @@ def ridge_response(gray: np.ndarray, sigmas: tuple[float, ...], edge_weight: flo
             sig.reshape(gray.shape))
 
 
-def coherence(gray: np.ndarray, sigma_int: float) -> np.ndarray:
-    """Structure tensor coherence (t1 - t2) / (t1 + t2), (H, W) float32 in [0, 1].
+def coherence(gray: np.ndarray, sigma_int: float, ws: _Scratch | None = None) -> np.ndarray:
+    """Structure tensor coherence (t1 - t2) / (t1 + t2), (H, W) float32 in [0, 1]
+    (a ``ws`` view, reused by the next ridge scale; fresh when ``ws`` is None).
 
     The gradient products are taken at full resolution (thin lines keep
     their gradients) and integrated on a half-resolution copy (the
@@ -433,46 +499,52 @@ def coherence(gray: np.ndarray, sigma_int: float) -> np.ndarray:
 
     :param gray: (H, W) float32 image; sigma_int: px, integration scale.
     """
+    ws = ws if ws is not None else _Scratch()
     H, W = gray.shape
-    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
+    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, dst=ws.get("a", (H, W)), ksize=3)
+    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, dst=ws.get("b", (H, W)), ksize=3)
     size = ((W + 1) // 2, (H + 1) // 2)
+    hs = (size[1], size[0])
     s = math.sqrt(max(sigma_int * sigma_int - 1.0 / 3.0, 0.25)) / 2
-    # the products share one full-resolution buffer (fresh frame-sized
-    # arrays cost page faults); the values are the plain expressions'
-    prod = np.empty_like(gx)
-    j = [cv2.GaussianBlur(cv2.resize(cv2.multiply(a, b, dst=prod), size,
-                                     interpolation=cv2.INTER_AREA), (0, 0), s)
-         for a, b in ((gx, gx), (gy, gy), (gx, gy))]
+    prod, small = ws.get("c", (H, W)), ws.get("half", hs)
+    j = [cv2.GaussianBlur(cv2.resize(cv2.multiply(a, b, dst=prod), size, dst=small,
+                                     interpolation=cv2.INTER_AREA), (0, 0), s, dst=ws.get(f"j{n}", hs))
+         for n, (a, b) in enumerate(((gx, gx), (gy, gy), (gx, gy)))]
     # coh = magnitude(j0 - j1, 2 j2) / (j0 + j1 + 1e-6)
-    num = cv2.magnitude(cv2.subtract(j[0], j[1]), np.multiply(j[2], 2.0, out=j[2]))
+    num = cv2.magnitude(cv2.subtract(j[0], j[1], dst=small), np.multiply(j[2], 2.0, out=j[2]), small)
     den = np.add(j[0], j[1], out=j[0])
     den += np.float32(1e-6)
     coh = np.divide(num, den, out=num)
-    return cv2.resize(coh, (W, H), dst=gx, interpolation=cv2.INTER_LINEAR)
+    return cv2.resize(coh, (W, H), dst=ws.get("a", (H, W)), interpolation=cv2.INTER_LINEAR)
 
 
 def _nms_sparse(response, ys, xs, normal_c, rad) -> np.ndarray:
     """Which candidate pixels (ys, xs) with across-line direction normal_c
     and radius rad (px) are maxima along their normal: (N,) bool."""
     h, w = response.shape
-    r = response[ys, xs]
+    flat = response.ravel()                 # flat take: cheaper than 2-D indexing
+    r = flat.take(ys * w + xs)
     c, s_ = np.cos(normal_c), np.sin(normal_c)
     ok = np.ones(ys.size, bool)
+    act = np.arange(ys.size)
     for step in range(1, int(math.ceil(float(rad.max(initial=1.0)))) + 1):
         # within the radius, inclusive (float-safe); only those still standing
-        act = np.flatnonzero(ok & (rad >= step - 1e-3))
+        # (both only shrink as the step grows)
+        act = act[ok[act] & (rad[act] >= step - 1e-3)]
         if act.size == 0:
             break
-        ya, xa, ra, ca, sa = ys[act], xs[act], r[act], c[act], s_[act]
+        ya, xa, ra = ys[act], xs[act], r[act]
+        dy, dx = step * s_[act], step * c[act]
         lost = np.zeros(act.size, bool)
         for sgn in (1, -1):
-            ny = np.clip(np.rint(ya + sgn * step * sa).astype(np.int64), 0, h - 1)
-            nx = np.clip(np.rint(xa + sgn * step * ca).astype(np.int64), 0, w - 1)
+            ny = np.rint(ya + (dy if sgn == 1 else -dy)).astype(np.int64)
+            nx = np.rint(xa + (dx if sgn == 1 else -dx)).astype(np.int64)
+            np.minimum(np.maximum(ny, 0, out=ny), h - 1, out=ny)     # clip, without np.clip's overhead
+            np.minimum(np.maximum(nx, 0, out=nx), w - 1, out=nx)
             # strict on one side so a flat top keeps exactly one pixel
-            nb = response[ny, nx]
+            nb = flat.take(ny * w + nx)
             beaten = (nb > ra) if sgn == 1 else (nb >= ra)
-            lost |= beaten & ~((ny == ya) & (nx == xa))
+            lost |= beaten & ((ny != ya) | (nx != xa))
         ok[act[lost]] = False
     return ok
 
@@ -489,6 +561,7 @@ def _segments(shape: tuple[int, int], ys: np.ndarray, xs: np.ndarray, dirs: np.n
     orientation (foliage, gravel) cannot line up by chance.
     """
     nbins = int(round(180.0 / p.bin_deg))
+    ws = _scratch()
     half = math.radians(p.bin_deg)          # window: one bin each side, overlapping
     out = []
     # sorted by direction, a bin's pixels are one or two index ranges: the
@@ -516,7 +589,8 @@ def _segments(shape: tuple[int, int], ys: np.ndarray, xs: np.ndarray, dirs: np.n
         # the image up to the bin's last row and column: the origin (so every
         # rho and the vote order) stays, the accumulator shrinks with it
         by, bx = ys[idx], xs[idx]
-        m = np.zeros((int(by.max()) + 1, int(bx.max()) + 1), np.uint8)
+        m = ws.get("hough", (int(by.max()) + 1, int(bx.max()) + 1), np.uint8)
+        m.fill(0)
         m[by, bx] = 255
         lines = cv2.HoughLinesP(m, 1, HOUGH_THETA_RAD,
                                 threshold=max(int(p.min_length * diag * 0.5), 5),
@@ -665,8 +739,9 @@ def _grow(resp, c, u, nrm, s_n, t_n, coef, diag, k, p):
         # the curve, continued straight beyond its data (a quadratic would swing off)
         cl = np.clip(ss, a_s, b_s)
         tc = np.polyval(coef, cl) + np.polyval(np.polyder(coef), cl) * (ss - cl)
-        mx = (c[0] + ss * u[0] + (tc + offs) * nrm[0]).astype(np.float32)
-        my = (c[1] + ss * u[1] + (tc + offs) * nrm[1]).astype(np.float32)
+        tco = tc + offs
+        mx = (c[0] + ss * u[0] + tco * nrm[0]).astype(np.float32)
+        my = (c[1] + ss * u[1] + tco * nrm[1]).astype(np.float32)
         inside = ((mx[0] >= 0) & (mx[0] <= W - 1) & (my[0] >= 0) & (my[0] <= H - 1))
         smp = cv2.remap(resp, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         n_on = on.size
@@ -811,14 +886,20 @@ class ClassicalLineDetector:
         inside the rows scores as it does on the whole image."""
         p = self.params
         _check_image(image)
+        ws = _scratch()
         h0, w0 = image.shape[:2]
         diag0 = math.hypot(h0, w0)
         scale = min(1.0, p.work_diag_px / diag0)
-        img = image if scale == 1.0 else cv2.resize(
-            image, (round(w0 * scale), round(h0 * scale)), interpolation=cv2.INTER_AREA)
+        img = image
+        if scale != 1.0:
+            size = (round(w0 * scale), round(h0 * scale))
+            img = cv2.resize(image, size, dst=ws.get("img", (size[1], size[0], 3), np.uint8),
+                             interpolation=cv2.INTER_AREA)
         gain = exposure_gain(img, p.reference_gray, p.max_gain)
         if gain != 1.0:
-            img = cv2.convertScaleAbs(img, alpha=gain)
+            # in place on the downscaled copy, never on the caller's image
+            dst = img if img is not image else ws.get("img", img.shape, np.uint8)
+            img = cv2.convertScaleAbs(img, dst=dst, alpha=gain)
         if rows is None:
             gray, resp, ys, xs, dirs, sig = self._ridge_pixels(img)
             strength = resp[ys, xs]
@@ -847,12 +928,37 @@ class ClassicalLineDetector:
         s = max(p.sigmas_px) * k
         return int(math.ceil(max(6 * s + 6, 4 * p.coherence_px * k + 4) + 2 * s + 4))
 
+    def _channels(self, img: np.ndarray, ws: _Scratch):
+        """``(gray, chroma)`` (H, W) float32 scratch arrays of a BGR image
+        (chroma: max - min of B, G, R, x ``chroma_weight``; None when 0)."""
+        p = self.params
+        sh = img.shape[:2]
+        gray = ws.get("gray", sh)
+        np.copyto(gray, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY, dst=ws.get("gray8", sh, np.uint8)))
+        if p.chroma_weight <= 0:
+            return gray, None
+        # conductors are bare metal, achromatic: against foliage or soil
+        # of similar brightness they still are a low-chroma line
+        b_, g_, r_ = (cv2.extractChannel(img, i, dst=ws.get(f"ch{i}", sh, np.uint8)) for i in range(3))
+        hi = ws.get("chi", sh, np.uint8)
+        hi = cv2.max(cv2.max(b_, g_, dst=hi), r_, dst=hi)
+        lo = cv2.min(cv2.min(b_, g_, dst=b_), r_, dst=b_)
+        chroma = ws.get("chroma", sh)
+        np.copyto(chroma, cv2.subtract(hi, lo, dst=hi))
+        if p.chroma_weight != 1.0:
+            chroma *= np.float32(p.chroma_weight)
+        return gray, chroma
+
     def _ridge_pixels_in_rows(self, img: np.ndarray, rows: np.ndarray, h0: int):
         """``(gray, resp, ys, xs, dirs, strength, sig)`` of the ridge pixels in
         ``rows`` (full-image rows) of the work image ``img``; ``resp`` is the
         response in the work rows that hold them, 0 elsewhere."""
-        H = img.shape[0]
-        gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
+        # gray of the whole image (the lines' profiles), apart from the
+        # strips' scratch arrays
+        ws = _scratch()
+        gray = ws.get("gray_all", img.shape[:2])
+        np.copyto(gray, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY, dst=ws.get("gray8", img.shape[:2], np.uint8)))
+        H = gray.shape[0]
         diag = math.hypot(*gray.shape)
         k = diag / REF_DIAG_PX
         # work row r holds full rows [r h0 / H, (r + 1) h0 / H)
@@ -861,7 +967,8 @@ class ClassicalLineDetector:
         inside = cum[np.maximum(edges[1:], edges[:-1] + 1).clip(max=h0)] - cum[edges[:-1]] > 0
         ctx = self._context_px(k)
         parts = []
-        resp_all = np.zeros(gray.shape, np.float32)
+        resp_all = ws.get("resp_all", gray.shape)
+        resp_all.fill(0)
         for a, b in _runs(inside, merge_gap=2 * ctx):
             # even start and height: the half-resolution copies (exact 2x2
             # means) keep the whole image's grid
@@ -884,38 +991,33 @@ class ClassicalLineDetector:
         """``(gray, response, ys, xs, dirs, sig)`` of a work-resolution BGR
         image: the combined ridge response and its 1-px ridge pixels with
         their line directions (rad, [0, pi)) and scales (px, of the strongest
-        response). ``diag``: px, the diagonal the scales follow (a strip's is
-        the whole image's; None: img's own)."""
+        response); gray and response are this thread's scratch arrays
+        (:class:`_Scratch`). ``diag``: px, the diagonal the scales follow (a
+        strip's is the whole image's; None: img's own)."""
         p = self.params
-        gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
-        diag = math.hypot(*gray.shape) if diag is None else diag
+        ws = _scratch()
+        gray, chroma = self._channels(img, ws)
+        sh = gray.shape
+        diag = math.hypot(*sh) if diag is None else diag
         k = diag / REF_DIAG_PX
         sigmas = tuple(s * k for s in p.sigmas_px)
-        rd = _ridge_parts(gray, sigmas, p.edge_weight)
-        resp = rd.response
-        resp *= coherence(gray, p.coherence_px * k)
+        rd = _ridge_parts(gray, sigmas, p.edge_weight, ws=ws, tag="g")
+        resp = cv2.multiply(rd.response, coherence(gray, p.coherence_px * k, ws), dst=rd.response)
         rc = None
-        if p.chroma_weight > 0:
-            # conductors are bare metal, achromatic: against foliage or soil
-            # of similar brightness they still are a low-chroma line
-            b_, g_, r_ = cv2.split(img)
-            # max(b, g, r) - min(b, g, r), in place after the first max
-            hi = cv2.max(cv2.max(b_, g_), r_)
-            lo = cv2.min(cv2.min(b_, g_, dst=b_), r_, dst=b_)
-            chroma = cv2.subtract(hi, lo, dst=hi).astype(np.float32)
-            chroma *= np.float32(p.chroma_weight)
-            rc = _ridge_parts(chroma, sigmas, p.edge_weight, dark_only=True)
-            rc.response *= coherence(chroma, p.coherence_px * k)
-            resp = cv2.max(rd.response, rc.response)
+        if chroma is not None:
+            rc = _ridge_parts(chroma, sigmas, p.edge_weight, dark_only=True, ws=ws, tag="c")
+            cv2.multiply(rc.response, coherence(chroma, p.coherence_px * k, ws), dst=rc.response)
+            resp = cv2.max(rd.response, rc.response, dst=ws.get("resp", sh))
         # directions only where a ridge can be (sparse: most pixels are below)
+        seeds = ws.get("m1", sh, np.uint8)
         if SEED_SNR > 0:
             r = 2 * int(round(SEED_BOX * k)) + 1
-            thr = cv2.blur(resp, (r, r))
+            thr = cv2.blur(resp, (r, r), dst=ws.get("a", sh))
             thr *= np.float32(SEED_SNR)
-            thr = np.clip(thr, SEED_FLOOR, float(p.contrast), out=thr)
-            ys, xs = _nonzero(cv2.compare(resp, thr, cv2.CMP_GT))
+            thr = cv2.min(cv2.max(thr, SEED_FLOOR, dst=thr), float(p.contrast), dst=thr)
+            ys, xs = _nonzero(cv2.compare(resp, thr, cv2.CMP_GT, dst=seeds))
         else:
-            ys, xs = _nonzero(cv2.compare(resp, float(p.contrast), cv2.CMP_GT))
+            ys, xs = _nonzero(cv2.compare(resp, float(p.contrast), cv2.CMP_GT, dst=seeds))
         hxx, hxy, hyy, sig = rd.at(ys, xs)
         if rc is not None:
             sel = np.nonzero(rc.response[ys, xs] > rd.response[ys, xs])[0]
@@ -958,8 +1060,9 @@ class ClassicalLineDetector:
         # offsets that keep some of the curve in the image
         t_img = (np.array([[0, 0], [W - 1, 0], [0, H - 1], [W - 1, H - 1]], float) - c) @ nrm
         offs = np.arange(math.floor(t_img.min() - tc.max()), math.ceil(t_img.max() - tc.min()) + 1.0)[:, None]
-        mx = (c[0] + ss * u[0] + (tc + offs) * nrm[0]).astype(np.float32)
-        my = (c[1] + ss * u[1] + (tc + offs) * nrm[1]).astype(np.float32)
+        tco = tc + offs
+        mx = (c[0] + ss * u[0] + tco * nrm[0]).astype(np.float32)
+        my = (c[1] + ss * u[1] + tco * nrm[1]).astype(np.float32)
         inside = (mx >= 0) & (mx <= W - 1) & (my >= 0) & (my <= H - 1)
         n_in = inside.sum(1)
         ok = n_in >= 0.5 * ss.size
@@ -1105,7 +1208,8 @@ def render(lines: list[DetectedLine], shape: tuple[int, int], centre_confidence:
     x, y, w, h = cv2.boundingRect(centre)
     if w > 0 and h > 0:
         box = (slice(y, y + h), slice(x, x + w))
-        out[box] = thin(centre[box] > 0) & (prob[box] > 0)
+        pts = cv2.findNonZero(centre[box]).reshape(-1, 2)   # row-major, as np.nonzero
+        out[box] = thin(centre[box] > 0, points=(pts[:, 1], pts[:, 0])) & (prob[box] > 0)
     return prob, out
 
 

@@ -107,7 +107,7 @@ _THIN_LUTS = _thin_luts()
 _NEIGHBOURS = ((0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1), (1, 0), (1, 1))
 
 
-def thin(mask: np.ndarray, max_iter: int = 1000) -> np.ndarray:
+def thin(mask: np.ndarray, max_iter: int = 1000, points=None) -> np.ndarray:
     """Thin a binary map to 1-px curves (MATLAB ``bwmorph(mask, 'thin', inf)``).
 
     Only the set pixels are visited (pixels are never added, so the list of
@@ -115,10 +115,18 @@ def thin(mask: np.ndarray, max_iter: int = 1000) -> np.ndarray:
     the image.
 
     :param mask: (H, W) bool.
+    :param points: ``(ys, xs)`` of the set pixels of ``mask`` where the
+        caller has them (the scan for them is most of the cost on a large,
+        sparse map); None: found here.
     :returns: (H, W) bool, a subset of ``mask``.
     """
-    m = np.pad(np.asarray(mask, bool), 1)
-    ys, xs = np.nonzero(m)
+    mask = np.asarray(mask, bool)
+    m = np.zeros((mask.shape[0] + 2, mask.shape[1] + 2), bool)
+    m[1:-1, 1:-1] = mask
+    if points is None:
+        ys, xs = np.nonzero(m)
+    else:
+        ys, xs = (np.asarray(a, np.int64) + 1 for a in points)
     for _ in range(max_iter):
         changed = False
         for lut in _THIN_LUTS:

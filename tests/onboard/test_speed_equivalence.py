@@ -200,16 +200,16 @@ def test_ridge_filters_equal_the_plain_expressions():
     gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
     for s in (1.2, 3.1):
         for dark_only in (False, True):
-            got = ld._scale_response(gray, s, 1.0, dark_only, ld._Work(gray.shape))
+            got = ld._scale_response(gray, s, 1.0, dark_only, ld._Scratch())
             want = ref_scale_response(gray, s, 1.0, dark_only)
-            for a, b in zip(got[2:], want[2:]):
-                assert same_bits(a, b)                    # the Hessian: no magnitude
-            assert same_but_magnitude_ulps(got[0], want[0])
+            assert same_bits(got[0], cv2.GaussianBlur(gray, (0, 0), s))   # kept for the directions
+            assert same_but_magnitude_ulps(got[1], want[0])
             if not dark_only:
-                assert same_but_magnitude_ulps(got[1], want[1])
+                assert same_but_magnitude_ulps(got[2], want[1])
     for dark_only in (False, True):
         rd = ld._ridge_parts(gray, (1.2, 1.9, 3.1, 4.9), 1.0, dark_only)
         best = np.zeros(gray.shape, np.float32)
+        per_scale = []
         for i, s in enumerate((1.2, 1.9, 3.1, 4.9)):
             f, src, s_here = (2, cv2.resize(gray, (270, 180), interpolation=cv2.INTER_AREA),
                               math.sqrt(s * s - 1.0 / 3.0) / 2) if s > ld.HALF_RES_SIGMA_PX \
@@ -219,9 +219,15 @@ def test_ridge_filters_equal_the_plain_expressions():
             if f != 1:
                 r = cv2.resize(r, (540, 360), interpolation=cv2.INTER_LINEAR)
             best = cv2.max(best, r)
-            assert same_but_magnitude_ulps(rd.per_scale[i], r)
-            assert all(same_bits(a, b) for a, b in zip(rd.levels[i][1:], hess))
+            per_scale.append(r)
+            assert rd.levels[i][0] == f
+            # the Hessian, read sparsely from the kept blurred image
+            ys, xs = np.indices(src.shape).reshape(2, -1)
+            for a, b in zip(ld.sparse_hessian(rd.levels[i][1], ys, xs), hess):
+                assert np.allclose(a, b.ravel(), rtol=1e-4, atol=1e-4 * float(np.abs(b).max()))
         assert same_but_magnitude_ulps(rd.response, best)
+        # the strongest scale (the first of equals), but where magnitude ulps tie
+        assert (rd.index == np.argmax(np.stack(per_scale), axis=0)).mean() > 0.999
     want = ref_coherence(gray, 4.9)
     assert same_but_magnitude_ulps(ld.coherence(gray, 4.9), want)
 

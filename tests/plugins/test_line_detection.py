@@ -316,6 +316,7 @@ def test_rows_restrict_detection_and_keep_the_whole_image_result_inside(size):
     img = bgr if scale == 1.0 else cv2.resize(bgr, (round(w0 * scale), round(h0 * scale)),
                                                 interpolation=cv2.INTER_AREA)
     _, resp, ys, xs, _, _ = det._ridge_pixels(img)
+    resp = resp.copy()          # a scratch array: the strips below reuse it
     # odd band starts too: rows 1-2 px off an even work row
     for lo, hi in ((int(135 * sy), int(285 * sy)), (int(137 * sy) + 1, int(181 * sy) + 1)):
         r = np.zeros(h0, bool)
@@ -557,3 +558,94 @@ def test_a_sibling_over_crop_rows_must_run_as_far_as_its_template(monkeypatch):
     monkeypatch.setattr(ld, "SIB_COVER", 0.0)
     _, loose = _recall_precision(ld.ClassicalLineDetector().detect(img)[1], mask)
     assert loose < 0.8
+
+
+# -- speed (session 18): sparse directions, scratch arrays ------------------------
+
+
+@pytest.mark.parametrize("shape", [(37, 53), (2, 5), (1, 4)])
+def test_sparse_hessian_equals_the_dense_sobel_derivatives(shape):
+    """The directions are read at the seed pixels only: there, borders
+    included, the three second derivatives are the dense 3x3 Sobel's."""
+    rng = np.random.default_rng(3)
+    g = cv2.GaussianBlur(rng.uniform(0, 255, shape).astype(np.float32), (0, 0), 1.2)
+    ys, xs = np.indices(shape).reshape(2, -1)
+    got = ld.sparse_hessian(g, ys, xs)
+    for (dx, dy), a in zip(((2, 0), (1, 1), (0, 2)), got):
+        want = cv2.Sobel(g, cv2.CV_32F, dx, dy, ksize=3, scale=0.25).ravel()
+        assert a.dtype == np.float32 and np.allclose(a, want, rtol=1e-5, atol=1e-4)
+
+
+def test_scratch_arrays_are_reused_by_name_and_kept_per_thread():
+    import threading
+
+    ws = ld._Scratch()
+    a = ws.get("x", (4, 6))
+    assert a.shape == (4, 6) and a.dtype == np.float32 and a.flags.c_contiguous
+    assert np.shares_memory(a, ws.get("x", (3, 5)))             # smaller: the same buffer
+    big = ws.get("x", (10, 10))
+    assert big.shape == (10, 10) and not np.shares_memory(a, big)  # larger: grown
+    assert ws.get("x", (2, 2), np.uint8).dtype == np.uint8
+    assert not np.shares_memory(ws.get("y", (4, 6)), ws.get("x", (4, 6)))
+    other = []
+    t = threading.Thread(target=lambda: other.append(ld._scratch()))
+    t.start()
+    t.join()
+    assert ld._scratch() is ld._scratch() and other[0] is not ld._scratch()
+
+
+def _tinted(seed):
+    """_synthetic at 1280x960, tinted so the chroma channel has structure."""
+    bgr, _ = _synthetic(seed)
+    bgr = bgr.astype(np.int16) + np.array([25, 0, -20], np.int16)
+    return cv2.resize(np.clip(bgr, 0, 255).astype(np.uint8), (1280, 960))
+
+
+def test_detection_on_two_threads_equals_one_at_a_time():
+    """The pipeline runs a pair's two images on two threads with one
+    detector: each thread has its own scratch arrays, and nothing a call
+    returns lives in one (a later call leaves it as it was)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    imgs = [_tinted(0), _tinted(1)]
+    rows = np.zeros(960, bool)
+    rows[250:750] = True
+    det = ld.ClassicalLineDetector()
+    calls = [(imgs[0], None), (imgs[1], None), (imgs[0], rows), (imgs[1], rows)]
+    want = [det.detect(*c) for c in calls]
+    assert all(w[1].any() for w in want)
+    first = det.detect(imgs[0])
+    det.detect(imgs[1], rows)
+    assert np.array_equal(first[0], want[0][0]) and np.array_equal(first[1], want[0][1])
+    with ThreadPoolExecutor(2) as pool:
+        for _ in range(2):
+            for got, w in zip(pool.map(lambda c: det.detect(*c), calls), want):
+                assert np.array_equal(got[0], w[0]) and np.array_equal(got[1], w[1])
+
+
+def test_a_dark_image_is_brightened_on_a_copy():
+    """The exposure gain is applied in place on the detector's own
+    downscaled copy, never on the caller's image (at or below the work
+    size there is no copy)."""
+    bgr, _ = _synthetic(0)
+    dark = bgr // 4
+    det = ld.ClassicalLineDetector()
+    assert ld.exposure_gain(dark, det.params.reference_gray, det.params.max_gain) > 1.0
+    for img in (dark, cv2.resize(dark, (1280, 960))):
+        before = img.copy()
+        assert det.detect(img)[1].any()
+        assert np.array_equal(img, before)
+
+
+def test_thinning_with_the_set_pixels_given_equals_the_scan():
+    """render hands thin the drawn pixels (cv2.findNonZero), skipping its
+    own scan of the whole box: the same skeleton."""
+    from clearance_engine.evaluation.metrics_detection import thin
+
+    mask = np.zeros((120, 200), np.uint8)
+    cv2.polylines(mask, [np.array([[5, 10], [190, 100], [20, 110]], np.int32).reshape(-1, 1, 2)], False, 255, 5)
+    cv2.circle(mask, (60, 40), 12, 255, -1)
+    pts = cv2.findNonZero(mask).reshape(-1, 2)
+    got = thin(mask > 0, points=(pts[:, 1], pts[:, 0]))
+    want = thin(mask > 0)
+    assert np.array_equal(got, want) and want.sum() < 0.5 * (mask > 0).sum()
