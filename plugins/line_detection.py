@@ -65,7 +65,11 @@ Built for what a conductor looks like in a UAV photo, not for edges:
    term is A / ``contrast_ref`` (fixed gray levels), or for a followed line
    its response over its flanks' level (+ ``SNR_FLOOR``) / ``snr_ref``: a
    faint conductor on plain ground is sure, the same ridge inside texture
-   as strong as itself is not (nor a roof edge of fair contrast). A weaker line
+   as strong as itself is not (nor a roof edge of fair contrast). A line at
+   the widest scale searched is wider than any conductor the scales expect:
+   its confidence is scaled by its response over its quieter flank's
+   (``WIDE_FLANK_SIGMAS`` of its scale off) / ``snr_ref``, at most 1 (a dark
+   band on sky keeps it, a crop row among crop rows does not). A weaker line
    parallel to a stronger one inside its band over most
    (``DUPLICATE_OVERLAP_PCT``) of their overlap is dropped (the same
    conductor seen twice; a 2-conductor bundle seen nearly end-on, a few px
@@ -119,6 +123,12 @@ bound (session 17) were chosen the same way (10 families): pooled recall
 0.986 / 0.993 / 0.983 / 0.981 (stubble 0.89-0.97, precision 1.000 once
 siblings need SIB_COVER; before that 6.5 took crop rows to 0.93). PLD-UAV
 checked it only: ODS-F PLDU / PLDM 0.792 / 0.982 -> 0.808 / 0.987.
+The wide-line flank test (session 18) was added for one frame of survey
+croprows-parallel with pair-drawn camera effects (precision 0.917 -> 1.000;
+every other development cell the same to three decimals but survey
+plain-roofs with effects, recall 0.996 -> 0.995); its flank distances
+were set once, not swept; PLD-UAV checked it only: 0.808 / 0.987 -> 0.811 /
+0.987.
 """
 from __future__ import annotations
 
@@ -775,6 +785,35 @@ def _grow(resp, c, u, nrm, s_n, t_n, coef, diag, k, p):
     return s_all, coef, r_med / (level + SNR_FLOOR), r_med
 
 
+WIDE_FLANK_SIGMAS = (3.0, 3.5, 4.0, 4.5)   # a wide line's flanks, in its ridge scales off its centre
+
+
+def _wide_snr(resp, c, u, nrm, s_n, coef, sig_px: float) -> float:
+    """A wide line's median response (the strongest within 1 px of its
+    curve, over its extent) over the mean response of its quieter flank
+    ``WIDE_FLANK_SIGMAS`` x its scale ``sig_px`` (work px) off, plus
+    ``SNR_FLOOR``: a dark band on sky stands out of its flanks, a crop row
+    among crop rows (both polarities respond) does not."""
+    H, W = resp.shape
+    ss = np.arange(math.floor(s_n.min()), math.ceil(s_n.max()) + 1, 1.0)
+    on = np.asarray(GROW_ON)
+    fl = sig_px * np.asarray(WIDE_FLANK_SIGMAS)
+    tco = np.polyval(coef, ss) + np.concatenate([on, fl, -fl])[:, None]
+    mx = (c[0] + ss * u[0] + tco * nrm[0]).astype(np.float32)
+    my = (c[1] + ss * u[1] + tco * nrm[1]).astype(np.float32)
+    inside = (mx >= 0) & (mx <= W - 1) & (my >= 0) & (my <= H - 1)
+    on_line = inside[0]
+    if not on_line.any():
+        return math.inf
+    smp = cv2.remap(resp, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    n_on, nf = on.size, fl.size
+    r_on = float(np.median(smp[:n_on, on_line].max(0)))
+    # a flank beyond the image border says nothing (zeros there): the other one decides
+    flanks = [float(smp[rows][inside[rows]].mean()) for rows in (slice(n_on, n_on + nf), slice(n_on + nf, None))
+              if inside[rows].any()]
+    return r_on / (min(flanks) + SNR_FLOOR) if flanks else math.inf
+
+
 DUPLICATE_OVERLAP_PCT = 80.0  # % of the overlap within reach that makes a line a duplicate
 WEAK_DUPLICATE_RATIO = 0.5     # a line under half a parallel neighbour's confidence ...
 WEAK_DUPLICATE_WIDTHS = 3.0    # ... within 3 times their half widths of it is the same conductor
@@ -1149,6 +1188,11 @@ class ClassicalLineDetector:
                 s_n, coef, snr, r_med = _grow(resp, c, u, nrm, s_n, t_n[keep], coef, diag, k, p)
                 if snr >= p.grow_snr:       # a template for its siblings: it stands out of its flanks
                     followed.append((np.ptp(s_n), c, u, nrm, s_n, coef, sig_med, r_med))
+            elif sig_med >= max(p.sigmas_px) / SCALE_TOL:
+                # as wide as the widest scale searched, or wider: a crop row
+                # or a field's stripe unless it stands out of its flanks
+                # (negative: a wide line's, only to weigh its confidence)
+                snr = -_wide_snr(resp, c, u, nrm, s_n, coef, sig_med * k)
             cands.append(self._candidate(gray, c, u, nrm, s_n, coef, ang, contrast, snr, sig_med, diag, k))
         if SIB_SNR > 0 and followed:
             cands += self._siblings(resp, gray, max(followed, key=lambda f: f[0]), cands, diag, k)
@@ -1169,7 +1213,8 @@ class ClassicalLineDetector:
             # edge of fair contrast inside texture as strong is not sure)
             rel = snr / p.snr_ref if snr > 0 and p.snr_ref > 0 else contrast / p.contrast_ref
             con = 1.0 - math.exp(-rel * math.sqrt(frac / p.full_length) ** p.length_evidence)
-            conf = min(frac / p.full_length, 1.0) * par * con
+            wide = min(1.0, -snr / p.snr_ref) if snr < 0 and p.snr_ref > 0 else 1.0
+            conf = min(frac / p.full_length, 1.0) * par * con * wide
             out.append(DetectedLine(poly, max(hw, p.min_half_width_px * k), float(conf), ang))
         return _suppress_duplicates(out, math.radians(p.merge_angle_deg), 1.0 * k)
 

@@ -649,3 +649,29 @@ def test_thinning_with_the_set_pixels_given_equals_the_scan():
     got = thin(mask > 0, points=(pts[:, 1], pts[:, 0]))
     want = thin(mask > 0)
     assert np.array_equal(got, want) and want.sum() < 0.5 * (mask > 0).sum()
+
+
+def test_stripes_wider_than_any_conductor_scale_are_not_lines_but_a_wide_conductor_on_sky_is():
+    """Issue 21 (survey croprows-parallel with camera effects): field stripes
+    at the widest ridge scale, as strong as their neighbours, are dropped by
+    the wide-line flank test; a dark band as wide on plain sky is kept."""
+    H, W = 960, 1280
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    rng = np.random.default_rng(5)
+    t = -np.sin(np.radians(8.0)) * xx + np.cos(np.radians(8.0)) * yy
+    tex = cv2.GaussianBlur(rng.normal(0, 12, (H, W)).astype(np.float32), (0, 0), 3)
+    img = np.clip(120 + 25 * np.cos(2 * np.pi * t / 60.0) + tex, 0, 255)     # 60 px rows
+    stripes = cv2.merge([img * 0.6, img * 0.9, img]).astype(np.uint8)
+    det = ld.ClassicalLineDetector()
+    lines, _ = det.detect_lines(stripes)
+    # (a ridge along the top border, at another scale and angle, is not one of them)
+    along = [ln for ln in lines if ln.confidence >= det.params.centre_confidence
+             and abs(math.degrees(ln.angle_rad) - 8.0) < 2.0]
+    assert not along
+    sky = np.full((H, W), 200, np.float32) + cv2.GaussianBlur(rng.normal(0, 3, (H, W)).astype(np.float32), (0, 0), 2)
+    band = np.zeros((H, W), np.uint8)
+    cv2.line(band, (0, 300), (W - 1, 420), 1, 22)
+    sky[band > 0] = 60
+    lines, _ = det.detect_lines(cv2.merge([sky] * 3).astype(np.uint8))
+    kept = [ln for ln in lines if ln.confidence >= det.params.centre_confidence]
+    assert len(kept) == 1 and kept[0].half_width_px > 8
