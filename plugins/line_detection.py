@@ -1074,7 +1074,9 @@ class ClassicalLineDetector:
 
     def _candidate(self, gray, c, u, nrm, s_n, coef, ang, contrast, snr, sig_med, diag, k):
         """``(length fraction, polyline, half width, angle, contrast, snr)`` of
-        the line along ``coef`` over the positions ``s_n`` with evidence."""
+        the line along ``coef`` over the positions ``s_n`` with evidence;
+        ``snr``: a followed line's over its flanks, minus a wide line's
+        (:func:`_wide_snr`), else 0."""
         p = self.params
         support = np.unique(np.rint(s_n)).size          # px of length with ridge evidence
         ss = np.linspace(s_n.min(), s_n.max(), max(int(np.ptp(s_n) / 4) + 2, 2))
