@@ -135,6 +135,7 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -719,6 +720,17 @@ def _extend(ok: np.ndarray, a: int, b: int, gap: int) -> tuple[int, int]:
     return reach(left, a), reach(right, b)
 
 
+def _sample_curve(resp, c, u, nrm, ss, tco):
+    """The response at the points ``c + s u + t nrm`` for the positions
+    ``ss`` (S,) along and ``tco`` (O, S) across (bilinear, 0 beyond the
+    image): ``(samples, inside)``, (O, S) float32 and bool."""
+    H, W = resp.shape
+    mx = (c[0] + ss * u[0] + tco * nrm[0]).astype(np.float32)
+    my = (c[1] + ss * u[1] + tco * nrm[1]).astype(np.float32)
+    inside = (mx >= 0) & (mx <= W - 1) & (my >= 0) & (my <= H - 1)
+    return cv2.remap(resp, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0), inside
+
+
 def _grow(resp, c, u, nrm, s_n, t_n, coef, diag, k, p):
     """Follow a line beyond (and through the gaps of) its ridge pixels on the
     dense response: a step along the curve counts where the strongest
@@ -729,10 +741,11 @@ def _grow(resp, c, u, nrm, s_n, t_n, coef, diag, k, p):
     supports it. Noise-aware: the same faint ridge counts on plain ground
     and not inside texture of its own strength.
 
-    :returns: ``(s, coef, snr)``: the along-line positions with
+    :returns: ``(s, coef, snr, r_med)``: the along-line positions with
         evidence (the ridge pixels' and the followed steps'), the refitted
-        curve, and the line's median response over its flanks' mean
-        response plus ``SNR_FLOOR`` (its contrast against the local texture).
+        curve, the line's median response over its flanks' mean response
+        plus ``SNR_FLOOR`` (its contrast against the local texture), and
+        that median response.
     """
     H, W = resp.shape
     corners = np.array([[0, 0], [W - 1, 0], [0, H - 1], [W - 1, H - 1]], float) - c
@@ -749,11 +762,8 @@ def _grow(resp, c, u, nrm, s_n, t_n, coef, diag, k, p):
         # the curve, continued straight beyond its data (a quadratic would swing off)
         cl = np.clip(ss, a_s, b_s)
         tc = np.polyval(coef, cl) + np.polyval(np.polyder(coef), cl) * (ss - cl)
-        tco = tc + offs
-        mx = (c[0] + ss * u[0] + tco * nrm[0]).astype(np.float32)
-        my = (c[1] + ss * u[1] + tco * nrm[1]).astype(np.float32)
-        inside = ((mx[0] >= 0) & (mx[0] <= W - 1) & (my[0] >= 0) & (my[0] <= H - 1))
-        smp = cv2.remap(resp, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        smp, inside = _sample_curve(resp, c, u, nrm, ss, tc + offs)
+        inside = inside[0]
         n_on = on.size
         r_on = smp[:n_on].max(0)
         t_on = tc + on[np.argmax(smp[:n_on], axis=0)]
@@ -785,6 +795,21 @@ def _grow(resp, c, u, nrm, s_n, t_n, coef, diag, k, p):
     return s_all, coef, r_med / (level + SNR_FLOOR), r_med
 
 
+class _Candidate(NamedTuple):
+    """A line hypothesis before its confidence: its supported length (a
+    fraction of the diagonal), polyline (work px), half width, angle (rad),
+    median ridge response, the followed line's response over its flanks (0:
+    not followed) and the wide-line weight (:func:`_wide_snr`; 1: not wide)."""
+
+    frac: float
+    poly: np.ndarray
+    half_width: float
+    angle: float
+    contrast: float
+    snr: float
+    wide_weight: float = 1.0
+
+
 WIDE_FLANK_SIGMAS = (3.0, 3.5, 4.0, 4.5)   # a wide line's flanks, in its ridge scales off its centre
 
 
@@ -794,18 +819,13 @@ def _wide_snr(resp, c, u, nrm, s_n, coef, sig_px: float) -> float:
     ``WIDE_FLANK_SIGMAS`` x its scale ``sig_px`` (work px) off, plus
     ``SNR_FLOOR``: a dark band on sky stands out of its flanks, a crop row
     among crop rows (both polarities respond) does not."""
-    H, W = resp.shape
     ss = np.arange(math.floor(s_n.min()), math.ceil(s_n.max()) + 1, 1.0)
     on = np.asarray(GROW_ON)
     fl = sig_px * np.asarray(WIDE_FLANK_SIGMAS)
-    tco = np.polyval(coef, ss) + np.concatenate([on, fl, -fl])[:, None]
-    mx = (c[0] + ss * u[0] + tco * nrm[0]).astype(np.float32)
-    my = (c[1] + ss * u[1] + tco * nrm[1]).astype(np.float32)
-    inside = (mx >= 0) & (mx <= W - 1) & (my >= 0) & (my <= H - 1)
+    smp, inside = _sample_curve(resp, c, u, nrm, ss, np.polyval(coef, ss) + np.concatenate([on, fl, -fl])[:, None])
     on_line = inside[0]
     if not on_line.any():
         return math.inf
-    smp = cv2.remap(resp, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     n_on, nf = on.size, fl.size
     r_on = float(np.median(smp[:n_on, on_line].max(0)))
     # a flank beyond the image border says nothing (zeros there): the other one decides
@@ -1072,11 +1092,10 @@ class ClassicalLineDetector:
         dirs = np.mod(normal_c[ok] + np.pi / 2, np.pi)
         return gray, resp, ys, xs, dirs, sig[ok]
 
-    def _candidate(self, gray, c, u, nrm, s_n, coef, ang, contrast, snr, sig_med, diag, k):
-        """``(length fraction, polyline, half width, angle, contrast, snr)`` of
-        the line along ``coef`` over the positions ``s_n`` with evidence;
-        ``snr``: a followed line's over its flanks, minus a wide line's
-        (:func:`_wide_snr`), else 0."""
+    def _candidate(self, gray, c, u, nrm, s_n, coef, ang, contrast, snr, sig_med, diag, k,
+                   wide_weight: float = 1.0) -> _Candidate:
+        """The :class:`_Candidate` of the line along ``coef`` over the
+        positions ``s_n`` with evidence."""
         p = self.params
         support = np.unique(np.rint(s_n)).size          # px of length with ridge evidence
         ss = np.linspace(s_n.min(), s_n.max(), max(int(np.ptp(s_n) / 4) + 2, 2))
@@ -1085,7 +1104,7 @@ class ClassicalLineDetector:
         hw = profile_half_width(gray, poly, p.max_half_width_px * k)
         if HW_PER_SIGMA > 0:
             hw = min(hw, HW_PER_SIGMA * sig_med * k)
-        return support / diag, poly, hw, ang, contrast, snr
+        return _Candidate(support / diag, poly, hw, ang, contrast, snr, wide_weight)
 
     def _siblings(self, resp, gray, template, cands, diag, k):
         """Conductors parallel to a followed line whose own ridge pixels never
@@ -1101,15 +1120,11 @@ class ClassicalLineDetector:
         # offsets that keep some of the curve in the image
         t_img = (np.array([[0, 0], [W - 1, 0], [0, H - 1], [W - 1, H - 1]], float) - c) @ nrm
         offs = np.arange(math.floor(t_img.min() - tc.max()), math.ceil(t_img.max() - tc.min()) + 1.0)[:, None]
-        tco = tc + offs
-        mx = (c[0] + ss * u[0] + tco * nrm[0]).astype(np.float32)
-        my = (c[1] + ss * u[1] + tco * nrm[1]).astype(np.float32)
-        inside = (mx >= 0) & (mx <= W - 1) & (my >= 0) & (my <= H - 1)
+        smp, inside = _sample_curve(resp, c, u, nrm, ss, tc + offs)
         n_in = inside.sum(1)
         ok = n_in >= 0.5 * ss.size
         if not ok.any():
             return []
-        smp = cv2.remap(resp, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         prof = np.where(ok, smp.sum(1) / np.maximum(n_in, 1), 0.0)
         # the level of the texture along such curves (a conductor is a
         # narrow peak across; crop rows and texture raise the median)
@@ -1119,11 +1134,11 @@ class ClassicalLineDetector:
             & (prof > SIB_SNR * level) & (np.abs(offs[:, 0]) > SIB_MIN_OFFSET * k)
         # the sure lines found already (a wide conductor's edge is not a sibling)
         taken = []
-        for _, poly, hw, _, contrast, snr in cands:
-            if contrast < p.contrast_ref and snr < p.grow_snr:
+        for cand in cands:
+            if cand.contrast < p.contrast_ref and cand.snr < p.grow_snr:
                 continue                # a faint fragment, maybe of the sibling itself
-            rel = poly - c
-            taken.append((float(np.median(rel @ nrm - np.polyval(coef, rel @ u))), hw))
+            rel = cand.poly - c
+            taken.append((float(np.median(rel @ nrm - np.polyval(coef, rel @ u))), cand.half_width))
         out = []
         for i in np.flatnonzero(peak)[np.argsort(-prof[peak])][:SIB_MAX]:
             t_i = float(offs[i, 0])
@@ -1182,7 +1197,7 @@ class ClassicalLineDetector:
                 continue
             contrast = float(np.median(strength[near][keep]))
             sig_med = float(np.median(scale[near][keep]))
-            snr = 0.0
+            snr, wide_weight = 0.0, 1.0
             if p.grow_snr > 0 and sig_med <= p.grow_max_sigma_px * SCALE_TOL:
                 # the Hough extent of a faint line is where its ridge stayed
                 # above ``contrast``; the line goes on where its response
@@ -1190,22 +1205,22 @@ class ClassicalLineDetector:
                 s_n, coef, snr, r_med = _grow(resp, c, u, nrm, s_n, t_n[keep], coef, diag, k, p)
                 if snr >= p.grow_snr:       # a template for its siblings: it stands out of its flanks
                     followed.append((np.ptp(s_n), c, u, nrm, s_n, coef, sig_med, r_med))
-            elif sig_med >= max(p.sigmas_px) / SCALE_TOL:
+            elif sig_med >= max(p.sigmas_px) / SCALE_TOL and p.snr_ref > 0:
                 # as wide as the widest scale searched, or wider: a crop row
                 # or a field's stripe unless it stands out of its flanks
-                # (negative: a wide line's, only to weigh its confidence)
-                snr = -_wide_snr(resp, c, u, nrm, s_n, coef, sig_med * k)
-            cands.append(self._candidate(gray, c, u, nrm, s_n, coef, ang, contrast, snr, sig_med, diag, k))
+                wide_weight = min(1.0, _wide_snr(resp, c, u, nrm, s_n, coef, sig_med * k) / p.snr_ref)
+            cands.append(self._candidate(gray, c, u, nrm, s_n, coef, ang, contrast, snr, sig_med, diag, k,
+                                         wide_weight))
         if SIB_SNR > 0 and followed:
             cands += self._siblings(resp, gray, max(followed, key=lambda f: f[0]), cands, diag, k)
         if not cands:
             return []
         # dominant direction of the long lines (length-weighted, doubled angles)
-        wts = np.array([c[0] for c in cands]) ** 2
-        angs = np.array([c[3] for c in cands])
+        wts = np.array([cand.frac for cand in cands]) ** 2
+        angs = np.array([cand.angle for cand in cands])
         dom = 0.5 * math.atan2((wts * np.sin(2 * angs)).sum(), (wts * np.cos(2 * angs)).sum())
         out = []
-        for frac, poly, hw, ang, contrast, snr in cands:
+        for frac, poly, hw, ang, contrast, snr, wide in cands:
             d = abs(((ang - dom) + math.pi / 2) % math.pi - math.pi / 2)
             par = math.exp(-0.5 * (math.degrees(d) / p.parallel_deg) ** 2)
             # evidence of a line of contrast A seen over length L in noise
@@ -1215,7 +1230,6 @@ class ClassicalLineDetector:
             # edge of fair contrast inside texture as strong is not sure)
             rel = snr / p.snr_ref if snr > 0 and p.snr_ref > 0 else contrast / p.contrast_ref
             con = 1.0 - math.exp(-rel * math.sqrt(frac / p.full_length) ** p.length_evidence)
-            wide = min(1.0, -snr / p.snr_ref) if snr < 0 and p.snr_ref > 0 else 1.0
             conf = min(frac / p.full_length, 1.0) * par * con * wide
             out.append(DetectedLine(poly, max(hw, p.min_half_width_px * k), float(conf), ang))
         return _suppress_duplicates(out, math.radians(p.merge_angle_deg), 1.0 * k)
