@@ -277,9 +277,10 @@ def decode_image(path: Path, resolution: tuple[int, int]) -> tuple[np.ndarray | 
         return None, f"cannot read the image ({exc.strerror or exc})"
     if fmt == "png" and len(data) > 25 and data[24] == 8 and data[25] in (0, 2):
         # 8-bit gray or RGB, what recorders write: imagecodecs' libspng takes
-        # half of cv2's CPU per 1280x960 PNG (libpng 3/4 of libpng's) and
-        # releases the GIL as cv2 does (the reader thread decodes beside the
-        # chain); pixels are identical, and a tRNS chunk gives no alpha.
+        # about 0.8x cv2's CPU per 1280x960 PNG (0.8-0.93x libpng's, measured
+        # side by side) and releases the GIL as cv2 does (the reader thread
+        # decodes beside the chain); pixels are identical, and a tRNS chunk
+        # gives no alpha.
         try:
             image = imagecodecs.spng_decode(data)
         except (RuntimeError, ValueError):

@@ -87,7 +87,8 @@ eigenvectors) are read only at the seed pixels, from each scale's kept
 blurred image (:func:`sparse_hessian`), the element-wise work uses OpenCV
 kernels writing into per-thread scratch arrays kept between calls
 (:class:`_Scratch`: fresh frame-sized arrays cost page faults, a third of
-the CPU), and the centreline mask is thinned sparsely
+the CPU on glibc's default heap; the onboard run keeps its heap warm, where
+the rewrite saves 6 % of a call), and the centreline mask is thinned sparsely
 (:func:`clearance_engine.evaluation.metrics_detection.thin`). The responses
 are bit for bit the plain formulation's and the directions equal to float
 rounding: the same lines (session 18: on the development families' frames
@@ -277,7 +278,8 @@ class _Scratch:
     """Named scratch arrays kept between calls, one set per thread (the
     pipeline runs a pair's two images on two threads). Fresh frame-sized
     arrays cost page faults: 5k minor faults per 1280x960 image, ~30 % of
-    the detector's CPU (measured). A buffer grows to the largest size asked
+    the detector's CPU on glibc's default heap (measured; onboard.run's
+    keep_heap_warm already avoids most of them). A buffer grows to the largest size asked
     of it (35 arrays, 25 MB per thread at the 640x480 work size) and is
     handed out as a contiguous view of the size asked; a view holds until
     its name is asked for again, so nothing that leaves a call may live in
