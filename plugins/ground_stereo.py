@@ -223,13 +223,18 @@ def _matchers(p: "_Params"):
 
 
 def _match_crop(gl: np.ndarray, gr: np.ndarray, p: _Params, pad_left: int, pad_right: int,
-                speckle_area: int, matchers=None) -> np.ndarray:
+                speckle_area: int, matchers=None, pool: ThreadPoolExecutor | None = None) -> np.ndarray:
     """Checked float32 disparity of one (crop of a) gray pair: NaN where the
     uniqueness, speckle or left-right check failed.
 
     ``pad_left`` / ``pad_right`` columns of edge replication stand in for the
     context missing beyond the image border; they are cut off again.
+    ``pool``: the thread the right view is matched on (one is started
+    when None).
     """
+    if pool is None:
+        with ThreadPoolExecutor(1, thread_name_prefix="sgbm-right") as own:
+            return _match_crop(gl, gr, p, pad_left, pad_right, speckle_area, matchers, own)
     h, w = gl.shape
     pad = pad_left
     lp = cv2.copyMakeBorder(gl, 0, 0, pad_left, pad_right, cv2.BORDER_REPLICATE)
@@ -237,10 +242,9 @@ def _match_crop(gl: np.ndarray, gr: np.ndarray, p: _Params, pad_left: int, pad_r
     left_matcher, right_matcher = matchers if matchers is not None else _matchers(p)
     # The two views' matches are independent and release the GIL: the right
     # one on a thread of its own shortens the perception thread's path.
-    with ThreadPoolExecutor(1, thread_name_prefix="sgbm-right") as pool:
-        right = pool.submit(right_matcher.compute, rp, lp)
-        dl16 = left_matcher.compute(lp, rp)
-        dr16 = right.result()                  # negative disparities of the right view
+    right = pool.submit(right_matcher.compute, rp, lp)
+    dl16 = left_matcher.compute(lp, rp)
+    dr16 = right.result()                      # negative disparities of the right view
 
     if speckle_area > 0:
         cv2.filterSpeckles(dl16, -_SUBPIX, speckle_area, int(round(p.speckle_range_px * _SUBPIX)))
@@ -401,31 +405,33 @@ def match_dense(left: np.ndarray, right: np.ndarray, *, max_disparity: float,
     # Texture once on the whole image: a crop's inner pixels lie farther
     # from its cut than the Sobel + block reach, so their values are the same.
     texture_ok = _texture_ok(gl, p)
-    if roi is None:
-        region = np.ones((h, w), bool)
-        checked = _match_crop(gl, gr, p, ctx, ctx, speckle_area, matchers)
-        if refine_params is not None:
-            checked = refine_disparity(gl, gr, checked, refine_params)
-        keep = texture_ok
-    else:
-        region = check_shape(roi, [h, w], "roi", dtype=bool)
-        crops = _roi_crops(region, o.strip_rows, block + 8, ctx)
-        # The crops' margins overlap: where they cover more than the whole
-        # image would (bands over most of a survey frame: 1.4x), one match
-        # of the whole image is cheaper, and its paths see more context.
-        if sum((yb - ya) * (x1 - x0 + 2 * ctx) for _, _, ya, yb, x0, x1, _, _ in crops) >= h * (w + 2 * ctx):
-            checked = _match_crop(gl, gr, p, ctx, ctx, speckle_area, matchers)
+    # one thread matches the right views of every crop of this call
+    with ThreadPoolExecutor(1, thread_name_prefix="sgbm-right") as pool:
+        if roi is None:
+            region = np.ones((h, w), bool)
+            checked = _match_crop(gl, gr, p, ctx, ctx, speckle_area, matchers, pool)
+            if refine_params is not None:
+                checked = refine_disparity(gl, gr, checked, refine_params)
+            keep = texture_ok
         else:
-            checked = np.full((h, w), np.nan, np.float32)
-            for y0, y1, ya, yb, x0, x1, xa, xb in crops:
-                crop = _match_crop(gl[ya:yb, xa:xb], gr[ya:yb, xa:xb], p,
-                                   ctx - (x0 - xa), ctx - (xb - x1), speckle_area, matchers)
-                checked[y0:y1, x0:x1] = crop[y0 - ya:y1 - ya, x0 - xa:x1 - xa]
-        if refine_params is not None:
-            # Once over the matched rectangles (not per crop: their margins
-            # overlap), before the ROI cut so windows keep their context.
-            checked = _refine_box(gl, gr, checked, refine_params)
-        keep = texture_ok & region
+            region = check_shape(roi, [h, w], "roi", dtype=bool)
+            crops = _roi_crops(region, o.strip_rows, block + 8, ctx)
+            # The crops' margins overlap: where they cover more than the whole
+            # image would (bands over most of a survey frame: 1.4x), one match
+            # of the whole image is cheaper, and its paths see more context.
+            if sum((yb - ya) * (x1 - x0 + 2 * ctx) for _, _, ya, yb, x0, x1, _, _ in crops) >= h * (w + 2 * ctx):
+                checked = _match_crop(gl, gr, p, ctx, ctx, speckle_area, matchers, pool)
+            else:
+                checked = np.full((h, w), np.nan, np.float32)
+                for y0, y1, ya, yb, x0, x1, xa, xb in crops:
+                    crop = _match_crop(gl[ya:yb, xa:xb], gr[ya:yb, xa:xb], p,
+                                       ctx - (x0 - xa), ctx - (xb - x1), speckle_area, matchers, pool)
+                    checked[y0:y1, x0:x1] = crop[y0 - ya:y1 - ya, x0 - xa:x1 - xa]
+            if refine_params is not None:
+                # Once over the matched rectangles (not per crop: their margins
+                # overlap), before the ROI cut so windows keep their context.
+                checked = _refine_box(gl, gr, checked, refine_params)
+            keep = texture_ok & region
     strict = _nan_except(checked, keep)
     filled = None
     if fill_holes:
