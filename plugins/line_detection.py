@@ -1094,8 +1094,7 @@ class ClassicalLineDetector:
         dirs = np.mod(normal_c[ok] + np.pi / 2, np.pi)
         return gray, resp, ys, xs, dirs, sig[ok]
 
-    def _candidate(self, gray, c, u, nrm, s_n, coef, ang, contrast, snr, sig_med, diag, k,
-                   wide_weight: float = 1.0) -> _Candidate:
+    def _candidate(self, gray, c, u, nrm, s_n, coef, ang, contrast, snr, sig_med, diag, k) -> _Candidate:
         """The :class:`_Candidate` of the line along ``coef`` over the
         positions ``s_n`` with evidence."""
         p = self.params
@@ -1106,7 +1105,7 @@ class ClassicalLineDetector:
         hw = profile_half_width(gray, poly, p.max_half_width_px * k)
         if HW_PER_SIGMA > 0:
             hw = min(hw, HW_PER_SIGMA * sig_med * k)
-        return _Candidate(support / diag, poly, hw, ang, contrast, snr, wide_weight)
+        return _Candidate(support / diag, poly, hw, ang, contrast, snr)
 
     def _siblings(self, resp, gray, template, cands, diag, k):
         """Conductors parallel to a followed line whose own ridge pixels never
@@ -1211,8 +1210,8 @@ class ClassicalLineDetector:
                 # as wide as the widest scale searched, or wider: a crop row
                 # or a field's stripe unless it stands out of its flanks
                 wide_weight = min(1.0, _wide_snr(resp, c, u, nrm, s_n, coef, sig_med * k) / p.snr_ref)
-            cands.append(self._candidate(gray, c, u, nrm, s_n, coef, ang, contrast, snr, sig_med, diag, k,
-                                         wide_weight))
+            cand = self._candidate(gray, c, u, nrm, s_n, coef, ang, contrast, snr, sig_med, diag, k)
+            cands.append(cand._replace(wide_weight=wide_weight))
         if SIB_SNR > 0 and followed:
             cands += self._siblings(resp, gray, max(followed, key=lambda f: f[0]), cands, diag, k)
         if not cands:
